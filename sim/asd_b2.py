@@ -7,7 +7,11 @@ at power-off, and SON/SPD0/SPD1/ARST read from whichever DIs P2-10..P2-17/P2-36 
 
 Physics (``step(dt)``, dt in seconds): the drive's speed loop is a first-order lag of time
 constant ``speed_tau_s`` with the acceleration capped at ``accel_max_rpm_s``; the motor turns
-a screw, so the cylinder position is the integral of speed. The position-deviation monitor
+a screw, so the cylinder position is the integral of speed. Between two register writes the
+command is constant, so the twin integrates that ODE exactly (``lag_with_rate_limit``) and
+lazily: ``step`` only counts time, and the state is brought up to date when something looks
+at it (a request, the plant reading the leg, a test reading ``speed_rpm``). The result does not
+depend on how the time was cut into steps. The position-deviation monitor
 (code 2) is the integral of the commanded speed minus the actual position, re-zeroed at servo
 off: in Sz mode the real drive has no position command, so this is the twin's convention.
 Torque is J*alpha plus ``load_force_n`` through an ideal screw; "average load" is |torque|
@@ -75,9 +79,10 @@ class AsdB2Twin(Twin):
         self._build_image(unit, factory)
         self.eeprom = dict(self.holding)
         self._motor_rev = self._zero_rev = self._cmd_rev = 0.0
-        self.speed_rpm = self.torque_pct = self.load_avg_pct = 0.0
-        self.alarm = 0
+        self._speed_rpm = self._torque_pct = self._load_avg_pct = 0.0
+        self._alarm = 0
         self._t_s = self._last_comm_s = 0.0
+        self._lag_s = 0.0                    # time stepped but not yet integrated
         self._deaf = False
         self._arst = False
         self._ram_only = False
@@ -104,15 +109,43 @@ class AsdB2Twin(Twin):
 
     @property
     def position_mm(self) -> float:
+        self._settle()
         return (self._motor_rev - self._zero_rev) * self.screw.mm_per_rev
 
     @position_mm.setter
     def position_mm(self, mm: float) -> None:
+        self._settle()
         self._motor_rev = self._cmd_rev = self._zero_rev + mm / self.screw.mm_per_rev
+
+    @property
+    def speed_rpm(self) -> float:
+        self._settle()
+        return self._speed_rpm
 
     @property
     def speed_mm_s(self) -> float:
         return self.screw.rpm_to_mm_s(self.speed_rpm)
+
+    @property
+    def alarm(self) -> int:
+        """The active alarm (AL number, 0: none), end stops reached by now included."""
+        self._settle()
+        return self._alarm
+
+    @alarm.setter
+    def alarm(self, code: int) -> None:
+        self._settle()
+        self._alarm = code
+
+    @property
+    def torque_pct(self) -> float:
+        self._settle()
+        return self._torque_pct
+
+    @property
+    def load_avg_pct(self) -> float:
+        self._settle()
+        return self._load_avg_pct
 
     @property
     def hardware_di(self) -> int:
@@ -120,6 +153,7 @@ class AsdB2Twin(Twin):
 
     @hardware_di.setter
     def hardware_di(self, levels: int) -> None:
+        self._settle()  # the time before the change ran with the old inputs
         self._hardware_di = levels
         self._drive_cache = None
 
@@ -138,12 +172,14 @@ class AsdB2Twin(Twin):
 
     def inject_alarm(self, code: int) -> None:
         """Raise alarm ``code`` (AL number, e.g. 13); the servo goes off."""
-        self.alarm = code
-        self.speed_rpm = 0.0
+        self._settle()
+        self._alarm = code
+        self._speed_rpm = 0.0
 
     def power_cycle(self) -> None:
         """Power off and on: RAM reverts to EEPROM, volatile settings clear, P3-00..P3-02
         take effect, the PUU counter re-zeroes (incremental encoder) and alarms clear."""
+        self._settle()
         self.holding.update(self.eeprom)
         for a in _VOLATILE:
             self.holding[a] = self.holding[a + 1] = 0
@@ -156,8 +192,8 @@ class AsdB2Twin(Twin):
                 self.line = LineSettings(baud, *framing)
             self._latched = comm
         self._zero_rev = self._cmd_rev = self._motor_rev
-        self.speed_rpm = self.torque_pct = self.load_avg_pct = 0.0
-        self.alarm = 0
+        self._speed_rpm = self._torque_pct = self._load_avg_pct = 0.0
+        self._alarm = 0
         self._arst = self._ram_only = False
         self._last_comm_s = self._t_s
         self._drive_cache = None
@@ -194,6 +230,7 @@ class AsdB2Twin(Twin):
         return unit in (self.unit, 0xFF) or self.unit == 0xFF
 
     def handle(self, req: Request) -> bytes | None:
+        self._settle()  # a write changes the command: the time before it ran on the old one
         self._last_comm_s = self._t_s
         reply = super().handle(req)
         if reply and req.unit != self.unit and self.wildcard_reply_unit == "request":
@@ -243,10 +280,10 @@ class AsdB2Twin(Twin):
 
     def _try_reset(self) -> None:
         # Limit alarms clear while the cylinder rests on the stop: moving away is allowed.
-        self.alarm = 0
+        self._alarm = 0
 
     def _refresh(self) -> None:
-        alarm = int(str(self.alarm), 16) if self.options.alarm_code_hex else self.alarm
+        alarm = int(str(self._alarm), 16) if self.options.alarm_code_hex else self._alarm
         self.holding[M.alarm_code.address] = alarm & 0xFFFF
         values = self._monitor_values()
         base = M.monitor_1.address
@@ -256,8 +293,8 @@ class AsdB2Twin(Twin):
             self.holding[base + 2 * k] = raw & 0xFFFF
             self.holding[base + 2 * k + 1] = (raw >> 16) & 0xFFFF
         on = self.servo_on
-        status = (self.alarm == 0) | on << 1 | (abs(self.speed_rpm) < 10) << 2 \
-            | (self.alarm != 0) << 6
+        status = (self._alarm == 0) | on << 1 | (abs(self._speed_rpm) < 10) << 2 \
+            | (self._alarm != 0) << 6
         self.holding[M.servo_status.address] = status
         # P4-07 reads back the combined DI state: software bits where P3-06 says so, CN1 else.
         mask = self.holding[M.di_software_mask.address]
@@ -266,13 +303,14 @@ class AsdB2Twin(Twin):
 
     def _monitor_values(self) -> dict[int, float]:
         """Every simulated monitor code's value now, in device units (PUU, 0.1 rpm, %...)."""
+        self._settle()
         rev = self._motor_rev - self._zero_rev
         cmd = self._cmd_rev - self._zero_rev
         puu = self.puu_per_rev
         return {0: rev * puu, 1: cmd * puu, 2: (cmd - rev) * puu, 3: rev * self.encoder_ppr,
-                7: self.speed_rpm * 10, 9: self._drive_state()[1] if self.servo_on else 0,
-                11: self.torque_pct, 12: self.load_avg_pct, 13: self.load_avg_pct,
-                54: self.torque_pct * 10}
+                7: self._speed_rpm * 10, 9: self._drive_state()[1] if self.servo_on else 0,
+                11: self._torque_pct, 12: self._load_avg_pct, 13: self._load_avg_pct,
+                54: self._torque_pct * 10}
 
     def monitor_raw(self, code: int) -> int:
         """The value monitor ``code`` shows now, in device units (PUU, 0.1 rpm, %...)."""
@@ -280,37 +318,45 @@ class AsdB2Twin(Twin):
 
     # -- physics --------------------------------------------------------------------------
     def step(self, dt: float) -> None:
-        # every physics sub-step of every drive runs this: the drive state decoded once
+        # every physics sub-step of every drive runs this: it only counts the time, which
+        # ``_settle`` integrates when the state is next looked at
         self._t_s += dt
+        self._lag_s += dt
         if self.holding[_WATCHDOG]:
             self._watchdog()
-        v0 = self.speed_rpm
+
+    def _settle(self) -> None:
+        """Integrate the time stepped since the last look, exactly: the command is constant
+        over it (a write settles first)."""
+        dt = self._lag_s
+        if dt <= 0.0:
+            return
+        self._lag_s = 0.0
         son, rpm_cmd, _ = self._drive_state()
-        on = son and self.alarm == 0           # servo_on, decoded once per step
-        if on:
+        if son and self._alarm == 0:
             target = rpm_cmd * (1.0 + self.speed_gain_error)
-            dv = (target - v0) * (1.0 - math.exp(-dt / self.speed_tau_s))
-            cap = self.accel_max_rpm_s * dt
-            v1 = v0 + max(-cap, min(cap, dv))
+            v1, revs, accel = lag_with_rate_limit(self._speed_rpm, target, dt,
+                                                  self.speed_tau_s, self.accel_max_rpm_s)
+            self._motor_rev += revs
             self._cmd_rev += target / 60.0 * dt
+            self._speed_rpm = v1
+            self._torque(accel)
         else:
-            v1 = 0.0  # servo off: dynamic brake, modelled as an instant stop
+            self._speed_rpm = 0.0  # servo off: dynamic brake, modelled as an instant stop
             self._cmd_rev = self._motor_rev
-        self._motor_rev += 0.5 * (v0 + v1) / 60.0 * dt
-        self.speed_rpm = v1
-        self._torque((v1 - v0) / dt if on else None)
+            self._torque(None)
         a = 1.0 - math.exp(-dt / self.load_avg_tau_s)
-        self.load_avg_pct += (abs(self.torque_pct) - self.load_avg_pct) * a
+        self._load_avg_pct += (abs(self._torque_pct) - self._load_avg_pct) * a
         self._end_stops()
 
     def _torque(self, accel_rpm_s: float | None) -> None:
         if accel_rpm_s is None:
-            self.torque_pct = 0.0
+            self._torque_pct = 0.0
             return
         # J*alpha plus the load force through the screw: T = F * lead / (2*pi) per motor rev.
         inertial = self.inertia_kg_m2 * accel_rpm_s * 2 * math.pi / 60
         load = self.load_force_n * self.screw.mm_per_rev / 1000 / (2 * math.pi)
-        self.torque_pct = (inertial + load) / self.rated_torque_nm * 100
+        self._torque_pct = (inertial + load) / self.rated_torque_nm * 100
 
     def _end_stops(self) -> None:
         mm = self.position_mm
@@ -325,7 +371,31 @@ class AsdB2Twin(Twin):
 
     def _watchdog(self) -> None:
         timeout = self.holding[M.comm_watchdog.address] * self.watchdog_unit_s
-        if timeout and self.alarm == 0 and self._t_s - self._last_comm_s > timeout:
+        if timeout and self._alarm == 0 and self._t_s - self._last_comm_s > timeout:
             if self.holding[M.comm_fault_mode.address]:  # P3-03=1: fault and stop [I]
+                # (up to this step the drive ran on: ``inject_alarm`` settles first)
                 self.inject_alarm(AL_COMM_TIMEOUT)
             self._last_comm_s = self._t_s
+
+
+def lag_with_rate_limit(v0: float, target: float, dt: float, tau_s: float,
+                        accel_max: float) -> tuple[float, float, float]:
+    """Exact solution of ``v' = clamp((target - v) / tau_s, -accel_max, accel_max)`` over
+    ``dt`` from ``v0`` (rpm, rpm/s): (v at the end, revolutions turned, acceleration at the
+    end). A large error first slews at the cap until the lag's own rate falls below it, then
+    decays exponentially."""
+    revs = 0.0
+    err = target - v0
+    slew_s = (abs(err) - accel_max * tau_s) / accel_max
+    if slew_s > 0.0:
+        ts = min(dt, slew_s)
+        a = accel_max if err > 0 else -accel_max
+        revs += (v0 * ts + 0.5 * a * ts * ts) / 60.0
+        v0 += a * ts
+        dt -= ts
+        if dt <= 0.0:
+            return v0, revs, a
+        err = target - v0
+    k = math.exp(-dt / tau_s)
+    revs += (target * dt - err * tau_s * (1.0 - k)) / 60.0
+    return target - err * k, revs, err * k / tau_s

@@ -16,7 +16,7 @@ from drivers.asd_b2 import (AsdB2, AsdB2Feedback, AsdB2Map, AsdB2Options, Screw,
 from drivers.errors import DeviceRejected, DeviceTimeout
 from drivers.rtu import LineSettings, Request
 from fixtures import asd_b2_frames as frames
-from sim.asd_b2 import AsdB2Twin
+from sim.asd_b2 import AsdB2Twin, lag_with_rate_limit
 from sim.bus import SimBus
 
 M = AsdB2Map
@@ -166,6 +166,41 @@ def test_acceleration_is_capped():
     twin = running_twin(3000.0)
     run_for(twin, 0.010)
     assert twin.speed_rpm == pytest.approx(30000 * 0.010, rel=1e-6)
+
+
+@given(v0=st.floats(-3000, 3000), target=st.floats(-3000, 3000), dt=st.floats(1e-4, 0.2))
+def test_exact_speed_loop_matches_a_fine_numerical_integration(v0, target, dt):
+    tau, cap = 0.008, 30000.0
+    v, revs, accel = lag_with_rate_limit(v0, target, dt, tau, cap)
+    n = 4000
+    h = dt / n
+    vn, rn = v0, 0.0
+    for _ in range(n):  # midpoint rule on v' = clamp((target - v) / tau, -cap, cap)
+        f = max(-cap, min(cap, (target - vn) / tau))
+        vm = vn + 0.5 * h * f
+        fm = max(-cap, min(cap, (target - vm) / tau))
+        rn += vm * h / 60
+        vn += h * fm
+    assert v == pytest.approx(vn, abs=1e-3 * (1 + abs(target - v0)))
+    assert revs == pytest.approx(rn, abs=1e-5 * (1 + abs(v0) + abs(target)) * max(dt, 1e-3))
+    assert abs(accel) <= cap + 1e-6
+    assert accel == pytest.approx(max(-cap, min(cap, (target - v) / tau)), abs=1e-6 * cap)
+
+
+def test_motion_does_not_depend_on_how_time_is_cut_into_steps():
+    """The twin integrates lazily and exactly: 1 ms steps, 50 ms steps and one long step give
+    the same state, with a command change in the middle."""
+    states = []
+    for dt in (1e-3, 0.05, 0.3):
+        twin = running_twin(1500.0)
+        run_for(twin, 0.3, dt)
+        write(twin, "P1-09", -8000)  # -800 rpm
+        run_for(twin, 0.3, dt)
+        states.append((twin.position_mm, twin.speed_rpm, twin.monitor_raw(2)))
+    for other in states[1:]:
+        assert other[0] == pytest.approx(states[0][0], abs=1e-9)
+        assert other[1] == pytest.approx(states[0][1], abs=1e-9)
+        assert other[2] == states[0][2]
 
 
 def test_speed_integrates_to_position_consistently_with_the_driver_conversion():
