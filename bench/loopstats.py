@@ -21,6 +21,8 @@ class LoopStats:
         self.cycle_s: deque[float] = deque(maxlen=window)
         self.cycles = 0
         self.overruns = 0
+        #: alarm polls put off because the cycle had no time left for them (best-effort work)
+        self.alarm_polls_deferred = 0
         self._last_start: float | None = None
 
     def reset(self) -> None:
@@ -45,6 +47,7 @@ class LoopStats:
             "rate_hz": self.rate_hz,
             "cycles": self.cycles,
             "overruns": self.overruns,
+            "alarm_polls_deferred": self.alarm_polls_deferred,
             "period_min_ms": float(periods.min()) * 1e3 if periods.size else None,
             "period_p50_ms": pct(self.periods_s, 50),
             "period_p99_ms": pct(self.periods_s, 99),

@@ -203,6 +203,7 @@ def main_loop(argv: list[str]) -> int:
     lp = s["loop"]
     print(f"  period p50 {lp['period_p50_ms']:.2f} ms, max {lp['period_max_ms']:.1f} ms; cycle (read, "
           f"compute, write) p50 {lp['cycle_p50_ms']:.2f} ms, p99 {lp['cycle_p99_ms']:.2f} ms; "
-          f"compute p99 {lp['compute_p99_ms']:.2f} ms; bus use "
+          f"compute p99 {lp['compute_p99_ms']:.2f} ms; alarm polls put off "
+          f"{lp['alarm_polls_deferred']}; bus use "
           + ", ".join(f"{k} {v:.0%}" for k, v in lp["bus_utilisation"].items()))
     return 0

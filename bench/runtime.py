@@ -25,6 +25,7 @@ from controllers import kinematics as kin
 from controllers.leg_control import DRIVE_LAG_S, LegController, make_controller
 from controllers.preflight import Envelope, check as preflight_check
 from controllers.seastate import DOFS
+from drivers import rtu
 from drivers.clock import sleep_until
 from drivers.errors import DeviceError
 
@@ -38,6 +39,8 @@ log = logging.getLogger(__name__)
 PARK_SPEED_MM_S = 20.0
 LIMIT_MARGIN = 1.05     # measured pose may overshoot the envelope by 5 % before it trips
 PARK_TOLERANCE_MM = 0.3
+#: a drive's alarm poll waits for a cycle with time for it at most this many cycles in a row
+MAX_ALARM_DEFERRALS = 3
 STOP_DECEL_MM_S2 = 400.0
 
 
@@ -115,7 +118,17 @@ class Runtime:
         self.motion_duration_s = 0.0
         self.stop_t0: float | None = None
         self._servo_on = False
-        self._alarm_rr = 0
+        #: per bus: the next drive whose alarm register is read, and how many cycles in a row
+        #: that poll has been put off for lack of time
+        self._alarm_next = dict.fromkeys(self._bus_legs, 0)
+        self._alarm_deferred = dict.fromkeys(self._bus_legs, 0)
+        # an alarm poll's bus time, plus the silence the next cycle's first request then needs
+        self._alarm_poll_s = [
+            rtu.transaction_s(leg.channel.link.line, rtu.READ_HOLDING, 1,
+                              silence_s=leg.channel.settings.silence_s)
+            + max(leg.channel.link.line.t35_s, leg.channel.settings.silence_s)
+            for leg in self.legs]
+        self._deadline = 0.0  # loop time the running cycle should end by
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self.events: list[dict] = []
@@ -188,6 +201,7 @@ class Runtime:
         try:
             while not self._stop.is_set():
                 start = loop.time()
+                self._deadline = t_next + self.period_s
                 await self._cycle(start)
                 gc.collect(1 if self.stats.cycles % 16 == 0 else 0)
                 end = loop.time()
@@ -381,25 +395,34 @@ class Runtime:
                 if self.misses[i] > self.config.loop.silent_cycles:
                     self._fault(f"{self.leg_names[i]} silent for {self.misses[i]} cycles: {err}")
 
-        await self._per_bus(write)
+        async def run_bus(bus: str, idx: list[int]) -> None:
+            for i in idx:
+                await write(i)
+            await self._poll_alarm(bus, idx)
+
+        await asyncio.gather(*(run_bus(bus, idx) for bus, idx in self._bus_legs.items()))
         self._servo_on = want_on
-        await self._poll_alarms()
 
-    async def _poll_alarms(self) -> None:
-        """One drive per bus per cycle has its alarm register read."""
-        k = self._alarm_rr
-        self._alarm_rr += 1
-
-        async def poll(idx: list[int]) -> None:
-            i = idx[k % len(idx)]
-            try:
-                code, meaning = await self.legs[i].read_alarm()
-            except DeviceError:
-                return
-            if code:
-                self._fault(f"{self.leg_names[i]} drive alarm AL{code:03d}: {meaning}")
-
-        await asyncio.gather(*(poll(idx) for idx in self._bus_legs.values()))
+    async def _poll_alarm(self, bus: str, idx: list[int]) -> None:
+        """Read one drive's alarm register on ``bus``, the drives in turn, after the bus's
+        speed commands. It is the least urgent transaction of the cycle (an alarm also
+        switches the servo off, which the following-error check sees), so it is put off when
+        it would not end, with the next cycle's silence, before the cycle's deadline; but never
+        more than ``MAX_ALARM_DEFERRALS`` cycles in a row."""
+        i = idx[self._alarm_next[bus] % len(idx)]
+        late = asyncio.get_running_loop().time() + self._alarm_poll_s[i] > self._deadline
+        if late and self._alarm_deferred[bus] < MAX_ALARM_DEFERRALS:
+            self._alarm_deferred[bus] += 1
+            self.stats.alarm_polls_deferred += 1
+            return
+        self._alarm_deferred[bus] = 0
+        self._alarm_next[bus] += 1
+        try:
+            code, meaning = await self.legs[i].read_alarm()
+        except DeviceError:
+            return
+        if code:
+            self._fault(f"{self.leg_names[i]} drive alarm AL{code:03d}: {meaning}")
 
     async def _all_off(self) -> None:
         """Every leg's speed command to zero first (all buses at once), then every servo off."""

@@ -199,4 +199,4 @@ def _loop(rt: Runtime) -> dict[str, Any]:
             "cycles": s["cycles"], "compute_p99_ms": s["compute_p99_ms"],
             "period_p50_ms": s["period_p50_ms"], "period_max_ms": s["period_max_ms"],
             "cycle_p50_ms": s["cycle_p50_ms"], "cycle_p99_ms": s["cycle_p99_ms"],
-            "bus_utilisation": util}
+            "alarm_polls_deferred": s["alarm_polls_deferred"], "bus_utilisation": util}

@@ -9,6 +9,7 @@ import pytest
 
 from bench.config import load_config
 from bench.motionspec import plan_motion
+from bench.runtime import MAX_ALARM_DEFERRALS
 from bench.safety import CommandRefused, SafetyMachine, State
 from bench.session import bench_session, enable_and_park, wait_for
 from drivers import clock
@@ -106,6 +107,34 @@ def test_drive_alarm_trips():
         leg_twins(rt)[4].inject_alarm(6)  # AL006 overload
     cause, _ = play_then(alarm, parked=True)
     assert cause.startswith("leg5 drive alarm AL006")
+
+
+def test_alarm_polls_yield_to_a_late_cycle_but_not_for_long():
+    """At 15 Hz (66.7 ms) a leg bus's reads and writes take 57.3 ms, which leaves no room for
+    the 13.2 ms alarm poll plus the next cycle's 10 ms silence: the poll is put off, at most
+    MAX_ALARM_DEFERRALS cycles in a row, so an alarm is still caught. At the default 10 Hz
+    there is room, and no poll is put off once parked (the cycles that switch the servos on
+    write more, and may put theirs off)."""
+    def at(rate_hz: float):
+        return CFG.model_copy(update={"loop": CFG.loop.model_copy(update={"rate_hz": rate_hz})})
+
+    async def go(cfg, inject: bool):
+        async with bench_session(cfg, sim=True) as rt:
+            await enable_and_park(rt)
+            await asyncio.sleep(2.0)
+            deferred, cycles0 = rt.stats.alarm_polls_deferred, rt.stats.cycles
+            if not inject:
+                await asyncio.sleep(5.0)
+                return rt.stats.alarm_polls_deferred - deferred, rt.stats.cycles - cycles0, None
+            leg_twins(rt)[4].inject_alarm(6)  # legs-c: leg5 and leg6 take turns
+            cause = await run_until_fault(rt)
+            return deferred, rt.stats.cycles - cycles0, cause
+    deferred, cycles, cause = clock.run(go(at(15.0), True), virtual=True)
+    assert deferred > 0
+    assert cause.startswith("leg5 drive alarm AL006")
+    assert cycles <= 2 * (MAX_ALARM_DEFERRALS + 1) + 1
+    deferred, cycles, _ = clock.run(go(CFG, False), virtual=True)
+    assert deferred == 0 and cycles >= 49
 
 
 def test_silent_leg_trips_after_the_configured_cycles():

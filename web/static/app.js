@@ -287,7 +287,7 @@ function loopStats(lp) {
   const rows = [["rate", `${fmt(lp.rate_hz, 1)} Hz`], ["cycles", lp.cycles], ["overruns", lp.overruns],
     ["period p50", `${fmt(lp.period_p50_ms)} ms`], ["period p99", `${fmt(lp.period_p99_ms)} ms`],
     ["period error p99", `${fmt(lp.period_error_p99_ms, 3)} ms`], ["cycle p99", `${fmt(lp.cycle_p99_ms)} ms`],
-    ["compute p99", `${fmt(lp.compute_p99_ms, 3)} ms`]];
+    ["compute p99", `${fmt(lp.compute_p99_ms, 3)} ms`], ["alarm polls put off", lp.alarm_polls_deferred]];
   $("#loop-stats").innerHTML = rows.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("");
 }
 
