@@ -14,7 +14,7 @@ import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .recording import MANIFEST_FILE, RecordingError, RunReader, RunSummary
+from .runread import MANIFEST_FILE, RecordingError, RunReader, RunSummary
 
 log = logging.getLogger(__name__)
 

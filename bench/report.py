@@ -27,8 +27,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.interpolate import CubicSpline  # noqa: E402
 
-from .recording import RecordingError, RunReader  # noqa: E402
 from .run_record import METRICS_FILE, measure_run  # noqa: E402
+from .runread import RecordingError, RunReader  # noqa: E402
 from .strain import laser_lag_s, load_geometry, load_material, rigid_lifting_end_mm  # noqa: E402
 
 PAPER_DEFORMATION_MM = {"slight": 2.2, "moderate": 3.0, "rough": 4.15}

@@ -354,7 +354,7 @@ def measure_run(run_dir, planned, metrics: dict) -> dict[str, float | None]:
     result with ``motion_t0_s`` (loop time of the motion's t = 0). The deformation is read
     from the *recorded* laser signal with ``bench.strain.lifting_end_deformation_mm``.
     Raises RecordingError if the run cannot be read."""
-    from .recording import RunReader
+    from .runread import RunReader
     from .strain import check_allowable, lifting_end_deformation_mm, load_geometry
     p = planned.as_dict() if hasattr(planned, "as_dict") else dict(planned)
     t0, dur, taper = float(metrics["motion_t0_s"]), float(p["duration_s"]), float(p["taper_s"])

@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from .catalog import Catalog
-from .recording import MANIFEST_FILE, RecordingError, RunReader
+from .runread import MANIFEST_FILE, RecordingError, RunReader
 
 #: Same as ``RecordingConfig.directory``'s default (a test checks), without importing the config.
 DEFAULT_RUNS_DIR = "runs"

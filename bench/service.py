@@ -21,13 +21,9 @@ import logging
 import sys
 import threading
 import time
-import tomllib
-from collections import deque
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 from pydantic import ValidationError
 
 from controllers.preflight import check as preflight_check
@@ -39,122 +35,15 @@ from .config import BenchConfig
 from .motionspec import MotionSpec, PlannedMotion, plan_motion
 from .runtime import Runtime
 from .safety import CommandRefused, State, Transition
+from .service_views import (ArmDisplay, EventLog, LatestValue, allowed, device_health, or_nan,
+                            pose_display, rounded)
+from .run_record import RunRecording
 from .session import bench_session, enable_and_park, metrics as run_metrics
 
 log = logging.getLogger(__name__)
 
-try:  # written concurrently by another engineer; recording is skipped until it lands
-    from .run_record import RunRecording
-except ImportError:  # pragma: no cover - only before bench/run_record.py exists
-    RunRecording = None  # type: ignore[assignment,misc]
-
 MOVING = (State.RUNNING, State.TAPERING_OUT)
 COMMAND_TIMEOUT_S = 10.0
-ARM_TOML = Path(__file__).resolve().parents[1] / "config" / "arm.toml"
-
-
-class LatestValue:
-    """A thread-safe latest-value slot: writers overwrite, readers get (seq, value)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._seq = 0
-        self._value: Any = None
-
-    def put(self, value: Any) -> None:
-        with self._lock:
-            self._seq += 1
-            self._value = value
-
-    def get(self) -> tuple[int, Any]:
-        """(sequence number, value); seq 0 means nothing published yet."""
-        with self._lock:
-            return self._seq, self._value
-
-
-class EventLog:
-    """Faults, state transitions, commands and run events, each with time, who and text;
-    alarms and faults wait for an operator's acknowledgement. Thread-safe, bounded."""
-
-    def __init__(self, maxlen: int = 2000) -> None:
-        self._lock = threading.Lock()
-        self._events: deque[dict[str, Any]] = deque(maxlen=maxlen)
-        self._next_id = 1
-
-    def add(self, kind: str, text: str, *, who: str = "", severity: str = "info",
-            needs_ack: bool = False, t_s: float | None = None) -> dict[str, Any]:
-        """Append an event (``kind``: command, refused, state, fault, run, campaign, service)."""
-        now = time.time()
-        with self._lock:
-            event = {"id": self._next_id, "wall_s": now, "utc": _utc(now), "t_s": t_s,
-                     "kind": kind, "severity": severity, "who": who, "text": text,
-                     "needs_ack": needs_ack, "acked_by": None, "acked_utc": None}
-            self._next_id += 1
-            self._events.append(event)
-        log.info("%s %s%s", kind, text, f" (by {who})" if who else "")
-        return event
-
-    def list(self, since_id: int = 0, limit: int = 500) -> list[dict[str, Any]]:
-        """Events with id > ``since_id``, oldest first (at most ``limit``, the newest)."""
-        with self._lock:
-            out = [dict(e) for e in self._events if e["id"] > since_id]
-        return out[-limit:]
-
-    def acknowledge(self, event_id: int, who: str) -> dict[str, Any]:
-        """Mark an event acknowledged by ``who``; raises KeyError for an unknown id."""
-        with self._lock:
-            for e in self._events:
-                if e["id"] == event_id:
-                    if e["acked_by"] is None:
-                        e["acked_by"], e["acked_utc"] = who, _utc(time.time())
-                    return dict(e)
-        raise KeyError(f"no event {event_id}")
-
-    def unacknowledged(self) -> int:
-        with self._lock:
-            return sum(1 for e in self._events if e["needs_ack"] and e["acked_by"] is None)
-
-
-class ArmDisplay:
-    """Lifting-arm quantities for display: laser reading -> lifting-end displacement, gauge
-    microstrain -> bending stress (E of the model material), and the allowable stresses.
-    Read once from config/arm.toml (the twin's file); the paper's values otherwise."""
-
-    def __init__(self, e_pa: float = 3.2e9, tension_mpa: float = 50.53,
-                 compression_mpa: float = 90.6, standoff_mm: float = 100.0):
-        self.e_pa, self.standoff_mm = e_pa, standoff_mm
-        self.tension_mpa, self.compression_mpa = tension_mpa, compression_mpa
-
-    @classmethod
-    def load(cls, path: Path = ARM_TOML) -> "ArmDisplay":
-        try:
-            d = tomllib.loads(path.read_text(encoding="utf-8"))
-            m = d["material"]
-            return cls(m["e_pa"], m["tensile_strength_pa"] / m["safety_factor"] / 1e6,
-                       m["compressive_strength_pa"] / m["safety_factor"] / 1e6,
-                       d.get("laser", {}).get("standoff_mm", 100.0))
-        except (OSError, KeyError, tomllib.TOMLDecodeError) as err:
-            log.warning("arm parameters from %s unavailable (%s): paper values used", path, err)
-            return cls()
-
-    def displacement_mm(self, laser_mm: float | None) -> float | None:
-        """Upward displacement of the lifting end: the laser looks up from the floor."""
-        return None if laser_mm is None else round(float(laser_mm) - self.standoff_mm, 4)
-
-    def stress_mpa(self, microstrain: dict | None) -> dict[str, float] | None:
-        """σ = E·ε per gauge channel, MPa (tension positive)."""
-        if not microstrain:
-            return None
-        return {k: round(self.e_pa * float(v) * 1e-12, 4) for k, v in microstrain.items()}
-
-    def limits(self) -> dict[str, float]:
-        return {"allowable_tension_mpa": round(self.tension_mpa, 2),
-                "allowable_compression_mpa": round(self.compression_mpa, 2),
-                "e_mpa": self.e_pa / 1e6}
-
-
-def _utc(unix_s: float) -> str:
-    return datetime.fromtimestamp(unix_s, timezone.utc).isoformat(timespec="milliseconds")
 
 
 class BenchService:
@@ -474,10 +363,7 @@ class BenchService:
 
     # -- runs -----------------------------------------------------------------------------
     def _start_recording(self, planned: PlannedMotion, who: str) -> str | None:
-        """The run's recording, opened just before the start (None if unavailable)."""
-        if RunRecording is None:
-            log.warning("bench.run_record is not available: run not recorded")
-            return None
+        """The run's recording, opened just before the start (None if it failed to open)."""
         try:
             rec = RunRecording.start(self.rt, planned, directory=self.runs_dir,
                                      operator=who or self.cfg.operator,
@@ -567,13 +453,13 @@ class BenchService:
             "t_s": round(t_s, 4), "wall_s": time.time(), "cycle": rt.stats.cycles,
             "state": rt.safety.state.value,
             "fault": rt.safety.fault_cause,
-            "pose_cmd": _pose_display(rt.pose_cmd), "pose_meas": _pose_display(rt.pose_meas),
+            "pose_cmd": pose_display(rt.pose_cmd), "pose_meas": pose_display(rt.pose_meas),
             # one cycle's values together, so a row of the legs table is never a mix of times
-            "legs": {"position_mm": _rounded(rt.pos_mm), "target_mm": _rounded(rt.target_mm),
-                     "speed_cmd_mm_s": _rounded(rt.speed_cmd_mm_s),
-                     "speed_mm_s": _rounded([_or_nan(getattr(fb, "speed_mm_s", None))
-                                             for fb in rt.feedback]),
-                     "following_error_mm": _rounded(rt.target_mm - rt.pos_mm)},
+            "legs": {"position_mm": rounded(rt.pos_mm), "target_mm": rounded(rt.target_mm),
+                     "speed_cmd_mm_s": rounded(rt.speed_cmd_mm_s),
+                     "speed_mm_s": rounded([or_nan(getattr(fb, "speed_mm_s", None))
+                                            for fb in rt.feedback]),
+                     "following_error_mm": rounded(rt.target_mm - rt.pos_mm)},
             "lifting_end_mm": self.arm.displacement_mm(getattr(sensors.get("laser"), "value", None)),
             "stress_mpa": self.arm.stress_mpa(getattr(sensors.get("strain"), "value", None)),
             "attitude_deg": None if att is None else
@@ -613,51 +499,14 @@ class BenchService:
             "strain": {"microstrain": strain, "stress_mpa": self.arm.stress_mpa(strain),
                        **self.arm.limits()},
             "sensors": {k: {kk: v[kk] for kk in ("t_s", "misses", "error")} for k, v in sensors.items()},
-            "devices": _device_health(rt),
+            "devices": device_health(rt),
             "history": [tr.as_dict() for tr in rt.safety.history[-50:]],
             "run_id": run_id, "recording": run_id is not None,
             "campaign": None if c is None else {
                 "name": c["name"], "running": not c["task"].done(),
                 "progress": [str(p) for p in c["progress"][-20:]], "result": c["result"]},
-            "allowed": _allowed(rt.safety.state),
+            "allowed": allowed(rt.safety.state),
         }
-
-
-def _allowed(state: State) -> list[str]:
-    from .safety import _ALLOWED
-    return sorted(cmd for cmd, states in _ALLOWED.items() if state in states)
-
-
-def _device_health(rt: Runtime) -> dict[str, Any]:
-    for _ in range(3):  # a deque mutated by the bench thread mid-read: read it again
-        try:
-            stats = rt.devices.stats()
-            break
-        except RuntimeError:
-            continue
-    else:
-        return {}
-    now = time.time()
-    for bus in stats.values():
-        for dev in bus["devices"].values():
-            seen = dev.get("last_seen_wall")
-            dev["age_s"] = None if seen is None else round(now - seen, 3)
-            dev["healthy"] = seen is not None and now - seen < 2.0
-    return stats
-
-
-def _pose_display(pose: np.ndarray) -> list[float]:
-    """Pose (m, rad) -> [surge_mm, sway_mm, heave_mm, roll_deg, pitch_deg, yaw_deg]."""
-    p = np.asarray(pose, dtype=float)
-    return _rounded(np.concatenate([p[:3] * 1e3, np.degrees(p[3:])]))
-
-
-def _or_nan(value: float | None) -> float:
-    return float("nan") if value is None else value
-
-
-def _rounded(values: np.ndarray, digits: int = 4) -> list[float | None]:
-    return [None if not np.isfinite(v) else round(float(v), digits) for v in np.asarray(values)]
 
 
 __all__ = ["BenchService", "CommandRefused"]

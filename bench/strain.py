@@ -468,7 +468,7 @@ def merge_into_run(run_dir, dhdas_file, *, align: str = "cross-correlation",
     ``align="offset"`` uses ``offset_s``. Returns what was done (offset_s, correlation,
     channels...). Raises ConfigError for bad arguments or file, RecordingError if the run is
     still recording, cannot be read, or already has an import (unless ``replace``)."""
-    from .recording import RecordingError, RunReader, SAMPLES_FILE, writer_alive
+    from .runread import RecordingError, RunReader, SAMPLES_FILE, writer_alive
     run_dir = Path(run_dir)
     if align not in ("cross-correlation", "offset"):
         raise ConfigError(f"align {align!r}: want cross-correlation or offset", field="align")
@@ -505,7 +505,7 @@ def merge_into_run(run_dir, dhdas_file, *, align: str = "cross-correlation",
 
 def _write_import(db: Path, rec: DhdasRecord, names: dict[str, str], offset_s: float,
                   info: dict, replace: bool) -> None:
-    from .recording import RecordingError
+    from .runread import RecordingError
     cols = "".join(f', "{c}" REAL' for c in names.values())
     rows = [(i + 1, float(t + offset_s), *[float(rec.channels[n][i]) for n in names])
             for i, t in enumerate(rec.t_s)]

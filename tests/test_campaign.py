@@ -14,8 +14,8 @@ from bench.campaign import (CampaignRefused, Limit, judge, load_campaign, list_c
                             load_state, main_check_campaign, main_run, parse_campaign,
                             run_campaign)
 from bench.config import load_config
-from bench.recording import RunReader
 from bench.report import PAPER_DEFORMATION_MM
+from bench.runread import RunReader
 from bench.session import bench_session
 from drivers import clock
 from drivers.errors import ConfigError

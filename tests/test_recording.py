@@ -279,7 +279,7 @@ def _kill_in_a_flush(child: Child) -> None:
 
 _VERIFY = r"""
 import json, sqlite3, sys
-from bench.recording import RunReader
+from bench.runread import RunReader
 out = {}
 for path in sys.argv[1:]:
     con = sqlite3.connect(path + "/samples.sqlite")  # the standard reader, first

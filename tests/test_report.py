@@ -11,9 +11,9 @@ import pytest
 
 from bench.config import load_config
 from bench.motionspec import plan_motion
-from bench.recording import RunReader
 from bench.report import main_report, paper_rows, write_run_report
 from bench.run_record import RunRecording, measure_run
+from bench.runread import RunReader
 from bench.session import bench_session, enable_and_park, play
 from drivers import clock
 

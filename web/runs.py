@@ -11,7 +11,7 @@ from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
 from bench.catalog import Catalog
-from bench.recording import RecordingError, RunReader
+from bench.runread import RecordingError, RunReader
 from bench.runs_cli import export_csv, resolve_run
 
 from .models import RunRow
