@@ -12,6 +12,10 @@ from collections import deque
 import numpy as np
 
 
+#: the loop's punctuality target (motion issue): p99 period error, in ms
+LOOP_TARGET_P99_ERROR_MS = 2.0
+
+
 class LoopStats:
     def __init__(self, rate_hz: float, window: int = 36_000):
         self.rate_hz = rate_hz
@@ -65,6 +69,16 @@ def host_sleep_jitter(duration_s: float = 5.0, sleep_s: float = 0.005) -> dict:
     under any real-time loop figure measured on it, printed beside those figures. A shared
     VM often shows tens of milliseconds at p99.9 even when idle."""
     return _jitter_summary(np.asarray(_sleep_lateness_ms(duration_s, sleep_s)), sleep_s)
+
+
+def host_floor_note(late_p99_ms: float | None, target_ms: float) -> str:
+    """A sentence for a benchmark's output when the host itself cannot meet a p99 target:
+    a loop woken by the host's timers can be no more punctual than the host (empty if fine)."""
+    if late_p99_ms is None or late_p99_ms <= target_ms:
+        return ""
+    return (f"note: this host's own p99 sleep lateness, {late_p99_ms:.1f} ms, is above the "
+            f"{target_ms:g} ms target, so no loop on it can meet the target; measure on a "
+            "quiet machine (README, Benchmarks)")
 
 
 def _sleep_lateness_ms(duration_s: float, sleep_s: float) -> list[float]:

@@ -24,7 +24,7 @@ from typing import Any
 from drivers import clock
 
 from .config import load_config
-from .loopstats import HostProbe
+from .loopstats import LOOP_TARGET_P99_ERROR_MS, HostProbe, host_floor_note
 from .motionspec import plan_motion
 from .session import bench_session, enable_and_park, play, simulated_on_ptys
 
@@ -198,12 +198,14 @@ def main_loop(argv: list[str]) -> int:
     ended = "" if s["state"] == "parked" else f" (ended early: {s['state']}, see the log)"
     print(f"{s['virtual_s']:.0f} s of {args.duration:.0f} s of {args.state}{ended} in real time on the "
           f"pty link at {cfg.loop.rate_hz:g} Hz: p99 period error "
-          f"{s['loop_period_error_p99_ms']:.3f} ms (target <= 2 ms), overruns {s['overruns']} "
-          f"(target 0)")
+          f"{s['loop_period_error_p99_ms']:.3f} ms (target <= {LOOP_TARGET_P99_ERROR_MS:g} ms), "
+          f"overruns {s['overruns']} (target 0)")
     lp = s["loop"]
     print(f"  period p50 {lp['period_p50_ms']:.2f} ms, max {lp['period_max_ms']:.1f} ms; cycle (read, "
           f"compute, write) p50 {lp['cycle_p50_ms']:.2f} ms, p99 {lp['cycle_p99_ms']:.2f} ms; "
           f"compute p99 {lp['compute_p99_ms']:.2f} ms; alarm polls put off "
           f"{lp['alarm_polls_deferred']}; bus use "
           + ", ".join(f"{k} {v:.0%}" for k, v in lp["bus_utilisation"].items()))
+    if note := host_floor_note(jitter.get("late_p99_ms"), LOOP_TARGET_P99_ERROR_MS):
+        print(note)
     return 0

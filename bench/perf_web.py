@@ -26,10 +26,9 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-from .loopstats import HostProbe
+from .loopstats import LOOP_TARGET_P99_ERROR_MS, HostProbe, host_floor_note
 
 TOKEN = "perf-web-token"
-TARGET_P99_ERROR_MS = 2.0
 
 
 class Dashboard:
@@ -159,7 +158,7 @@ def main_perf_web(argv: list[str]) -> int:
             busy = _play(dash, args.duration, args.clients, args.poll_s)
         finally:
             dash.close()
-    ok = (busy.get("period_error_p99_ms") or 1e9) <= TARGET_P99_ERROR_MS
+    ok = (busy.get("period_error_p99_ms") or 1e9) <= LOOP_TARGET_P99_ERROR_MS
     if args.json:
         print(json.dumps({"no_clients": base, "clients": busy, "n_clients": args.clients,
                           "target_met": ok, "load_avg": os.getloadavg()}))
@@ -168,6 +167,8 @@ def main_perf_web(argv: list[str]) -> int:
               f"{base['rate_hz']:g} Hz, simulated bench with wire timing "
               f"(load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} CPUs)")
         print(_table(base, busy, args.clients))
-        print(f"target p99 period error <= {TARGET_P99_ERROR_MS} ms with {args.clients} "
+        print(f"target p99 period error <= {LOOP_TARGET_P99_ERROR_MS} ms with {args.clients} "
               f"clients: {'met' if ok else 'NOT met'}")
+        if note := host_floor_note(busy.get("host_late_p99_ms"), LOOP_TARGET_P99_ERROR_MS):
+            print(note)
     return 0 if ok else 1
