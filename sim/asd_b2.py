@@ -21,6 +21,7 @@ RS-232 port.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from drivers import rtu
 from drivers.asd_b2 import (A_CONTACT, AL_COMM_TIMEOUT, AL_FORWARD_LIMIT, AL_REVERSE_LIMIT,
@@ -28,7 +29,7 @@ from drivers.asd_b2 import (A_CONTACT, AL_COMM_TIMEOUT, AL_FORWARD_LIMIT, AL_REV
                             RAM_ONLY, AsdB2Map, AsdB2Options, Screw)
 from drivers.rtu import LineSettings, Request
 
-from .twin import ILLEGAL_VALUE, Twin
+from .twin import ILLEGAL_VALUE, LOG_REQUESTS, Twin
 
 M = AsdB2Map
 _BAUDS = {code: baud for baud, code in BAUD_CODES.items()}
@@ -75,7 +76,8 @@ class AsdB2Twin(Twin):
         self._hardware_di = 0                # CN1 levels for DIs not taken over by P3-06
         self._drive_cache: tuple[bool, float, float] | None = None
         self.eeprom_writes = 0
-        self.write_log: list[tuple[int, tuple[int, ...]]] = []
+        #: the last accepted writes, (address, words); bounded like the request log
+        self.write_log: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=LOG_REQUESTS)
         self._build_image(unit, factory)
         self.eeprom = dict(self.holding)
         self._motor_rev = self._zero_rev = self._cmd_rev = 0.0
