@@ -206,6 +206,14 @@ def main_loop(argv: list[str]) -> int:
           f"compute p99 {lp['compute_p99_ms']:.2f} ms; alarm polls put off "
           f"{lp['alarm_polls_deferred']}; bus use "
           + ", ".join(f"{k} {v:.0%}" for k, v in lp["bus_utilisation"].items()))
+    print("  transaction round trips (request on the wire to reply decoded; the theory is in the "
+          "README's bus arithmetic):")
+    print(f"    {'bus':7} {'device':10} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'timeouts':>8} "
+          f"{'bad':>4}")
+    for name, d in lp["devices"].items():
+        print(f"    {d['bus']:7} {name:10} {_fmt(d['latency_p50_ms'], 2):>7} "
+              f"{_fmt(d['latency_p99_ms'], 2):>7} {_fmt(d['latency_max_ms'], 1):>7} "
+              f"{d['timeouts']:>8} {d['bad_frames']:>4}")
     if note := host_floor_note(jitter.get("late_p99_ms"), LOOP_TARGET_P99_ERROR_MS):
         print(note)
     return 0

@@ -194,9 +194,13 @@ def metrics(rt: Runtime, planned: PlannedMotion, t0: float) -> dict[str, Any]:
 def _loop(rt: Runtime) -> dict[str, Any]:
     s = rt.stats.summary()
     util = {name: link.utilisation() for name, link in rt.devices.links.items()}
+    devices = {ch.settings.name: {"bus": name, **{k: v for k, v in ch.stats.as_dict().items()
+                                                  if k != "last_seen_wall"}}
+               for name, link in rt.devices.links.items() for ch in link.channels.values()}
     return {"rate_hz": s["rate_hz"], "period_p99_ms": s["period_p99_ms"],
             "period_error_p99_ms": s["period_error_p99_ms"], "overruns": s["overruns"],
             "cycles": s["cycles"], "compute_p99_ms": s["compute_p99_ms"],
             "period_p50_ms": s["period_p50_ms"], "period_max_ms": s["period_max_ms"],
             "cycle_p50_ms": s["cycle_p50_ms"], "cycle_p99_ms": s["cycle_p99_ms"],
-            "alarm_polls_deferred": s["alarm_polls_deferred"], "bus_utilisation": util}
+            "alarm_polls_deferred": s["alarm_polls_deferred"], "bus_utilisation": util,
+            "devices": devices}

@@ -83,6 +83,7 @@ class DeviceStats:
             "transactions": self.transactions, "ok": self.ok, "timeouts": self.timeouts,
             "bad_frames": self.bad_frames, "exceptions": self.exceptions, "retries": self.retries,
             "latency_p50_ms": self.percentile_ms(50), "latency_p99_ms": self.percentile_ms(99),
+            "latency_max_ms": max(self.latencies_s) * 1e3 if self.latencies_s else None,
             "last_seen_wall": self.last_seen_wall, "last_error": self.last_error,
         }
 
