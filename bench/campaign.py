@@ -50,6 +50,7 @@ from .config import _line_of
 from .motionspec import MotionSpec, PlannedMotion, plan_motion
 from .recording import RecordingError, write_json_atomic
 from .run_record import MEASUREMENTS, RunRecording, json_clean, measure_run
+from .runtime import Runtime
 
 log = logging.getLogger(__name__)
 OUTCOMES = ("PASS", "FAIL", "ERROR")
@@ -95,7 +96,7 @@ def _check_names(limits: dict[str, Limit]) -> dict[str, Limit]:
     return limits
 
 
-LOAD_SPEED_MAX_MM_S = 50.0   # bench.runtime.Runtime.LOAD_SPEED_MAX_MM_S
+LOAD_SPEED_MAX_MM_S = Runtime.LOAD_SPEED_MAX_MM_S  # what the load loop clamps to
 
 
 class Stage(BaseModel):

@@ -31,7 +31,7 @@ FORMATS = {"csv": ".csv", "hdf5": ".h5", "parquet": ".parquet"}
 def main_runs(argv: list[str], *, default_dir: str = DEFAULT_RUNS_DIR) -> int:
     """Run ``bench runs`` with ``argv`` (the words after ``runs``); returns the exit status."""
     if argv and argv[0] == "import":  # DHDAS exports of a DH5902N, aligned into a run
-        from .strain import main_import
+        from .dhdas import main_import
         return main_import(argv[1:])
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--dir", default=default_dir, help=f"runs directory ({default_dir})")

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from bench.recording import Recorder, RecordingError, RunReader
-from bench.strain import (DHDAS_FORMATS, dhdas_channel_name, main_import, merge_into_run,
-                          read_dhdas, read_import)
+from bench.dhdas import (DHDAS_FORMATS, dhdas_channel_name, main_import, merge_into_run,
+                         read_dhdas, read_import)
 from drivers.errors import ConfigError
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "dhdas"
