@@ -15,6 +15,7 @@ import asyncio
 import gc
 import logging
 import os
+import signal
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -41,6 +42,8 @@ LIMIT_MARGIN = 1.05     # measured pose may overshoot the envelope by 5 % before
 PARK_TOLERANCE_MM = 0.3
 #: a drive's alarm poll waits for a cycle with time for it at most this many cycles in a row
 MAX_ALARM_DEFERRALS = 3
+#: a cycle still unfinished after this long (and 10 periods) is reported as a stalled loop
+STALL_S = 2.0
 STOP_DECEL_MM_S2 = 400.0
 
 
@@ -129,6 +132,8 @@ class Runtime:
             + max(leg.channel.link.line.t35_s, leg.channel.settings.silence_s)
             for leg in self.legs]
         self._deadline = 0.0  # loop time the running cycle should end by
+        self._cycle_start: float | None = None  # loop time the running cycle began
+        self.stalls = 0
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self.events: list[dict] = []
@@ -188,7 +193,9 @@ class Runtime:
                        for role in ("attitude", "laser", "strain") if self.devices.role(role)]
         if self.devices.role("load") is not None:
             self._tasks.append(asyncio.create_task(self._load_loop(), name="load-cylinder"))
+        self._tasks.append(asyncio.create_task(self._stall_watch(), name="stall-watch"))
         loop = asyncio.get_running_loop()
+        dump = _dump_tasks_on_sigusr1(loop)
         t_next = loop.time()
         # A full collection of this process's ~90,000 objects takes ~45 ms, a whole loop
         # period: freeze what exists after start-up, turn automatic collection off, and collect
@@ -200,9 +207,10 @@ class Runtime:
         self._set_realtime(self.config.loop.realtime_priority)
         try:
             while not self._stop.is_set():
-                start = loop.time()
+                start = self._cycle_start = loop.time()
                 self._deadline = t_next + self.period_s
                 await self._cycle(start)
+                self._cycle_start = None
                 gc.collect(1 if self.stats.cycles % 16 == 0 else 0)
                 end = loop.time()
                 t_next += self.period_s
@@ -219,6 +227,27 @@ class Runtime:
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
+            if dump:
+                loop.remove_signal_handler(signal.SIGUSR1)
+
+    async def _stall_watch(self) -> None:
+        """A cycle waits only on bounded things (every transaction has a timeout). Should one
+        hang all the same, say where: the stacks of every task go to the log, and the bench
+        faults (the drives' own comm watchdog, P3-04, stops them if nothing reaches them)."""
+        loop = asyncio.get_running_loop()
+        limit_s = max(STALL_S, 10 * self.period_s)
+        reported: float | None = None
+        while True:
+            await asyncio.sleep(limit_s / 4)
+            start = self._cycle_start
+            if start is None or start == reported or loop.time() - start < limit_s:
+                continue
+            reported = start
+            self.stalls += 1
+            log.error("control loop stalled: cycle %d unfinished after %.1f s; tasks:\n%s",
+                      self.stats.cycles + 1, loop.time() - start, task_stacks())
+            self._fault(f"control loop stalled: a cycle unfinished after "
+                        f"{loop.time() - start:.1f} s (task stacks in the log)")
 
     @staticmethod
     def _set_realtime(priority: int) -> None:
@@ -243,12 +272,14 @@ class Runtime:
         await self._write_phase()
 
     async def _per_bus(self, fn) -> None:
-        """``await fn(i)`` for every leg: the legs of one bus in turn, all buses at once."""
+        """``await fn(i)`` for every leg: the legs of one bus in turn, all buses at once (one
+        task per bus, named after ``fn`` and the bus, e.g. ``read legs-a``)."""
         async def run_bus(idx: list[int]) -> None:
             for i in idx:
                 await fn(i)
 
-        await asyncio.gather(*(run_bus(idx) for idx in self._bus_legs.values()))
+        await asyncio.gather(*(asyncio.create_task(run_bus(idx), name=f"{fn.__name__} {bus}")
+                               for bus, idx in self._bus_legs.items()))
 
     async def _read_phase(self) -> None:
         async def read(i: int) -> None:
@@ -400,7 +431,8 @@ class Runtime:
                 await write(i)
             await self._poll_alarm(bus, idx)
 
-        await asyncio.gather(*(run_bus(bus, idx) for bus, idx in self._bus_legs.items()))
+        await asyncio.gather(*(asyncio.create_task(run_bus(bus, idx), name=f"write {bus}")
+                               for bus, idx in self._bus_legs.items()))
         self._servo_on = want_on
 
     async def _poll_alarm(self, bus: str, idx: list[int]) -> None:
@@ -568,3 +600,33 @@ def _f(x: float) -> float | None:
 
 
 __all__ = ["Runtime", "CommandRefused", "DOFS"]
+
+
+def _dump_tasks_on_sigusr1(loop: asyncio.AbstractEventLoop) -> bool:
+    """``kill -USR1 PID`` logs every task's awaits (when the loop runs in the main thread)."""
+    if not hasattr(signal, "SIGUSR1"):
+        return False
+    try:
+        loop.add_signal_handler(signal.SIGUSR1,
+                                lambda: log.warning("tasks (SIGUSR1):\n%s", task_stacks(loop)))
+    except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+        return False
+    return True
+
+
+def task_stacks(loop: asyncio.AbstractEventLoop | None = None) -> str:
+    """Every task of ``loop`` (default: the running one) with the chain of awaits it is
+    suspended in, outermost first: what a stalled loop is waiting for."""
+    out = []
+    for task in sorted(asyncio.all_tasks(loop), key=lambda t: t.get_name()):
+        chain, awaited = [], task.get_coro()
+        while awaited is not None and len(chain) < 30:
+            frame = getattr(awaited, "cr_frame", None) or getattr(awaited, "gi_frame", None)
+            if frame is None:  # a future (or another awaitable) at the bottom of the chain
+                chain.append(type(awaited).__name__)
+                break
+            chain.append(f"{frame.f_code.co_filename.rsplit('/', 2)[-1]}:{frame.f_lineno} "
+                         f"{frame.f_code.co_name}")
+            awaited = getattr(awaited, "cr_await", None) or getattr(awaited, "gi_yieldfrom", None)
+        out.append(f"  {task.get_name()}: " + " > ".join(chain))
+    return "\n".join(out)

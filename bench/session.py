@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from typing import Any, AsyncIterator
 
 import numpy as np
@@ -19,8 +20,13 @@ from .config import BenchConfig
 from .devices import open_devices
 from .metrics import attitude_agreement, leg_metrics, tracking_metrics
 from .motionspec import PlannedMotion, preflight
-from .runtime import Runtime
+from .runtime import Runtime, task_stacks
 from .safety import State
+
+log = logging.getLogger(__name__)
+#: how long the runtime may take to stop (a cycle, then every servo off) before it is
+#: cancelled, and again after that before it is abandoned
+STOP_TIMEOUT_S = 10.0
 
 
 class SessionError(Exception):
@@ -83,8 +89,11 @@ def _bench_in_child(cfg: BenchConfig, startup_s: float = 60.0):
     import subprocess
     import sys
     import threading
-    cmd = [sys.executable, "-m", "bench.cli", "sim", "serve", "--config", str(cfg.source)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    cmd = [sys.executable, "-m", "bench.cli", "sim", "serve", "--config", str(cfg.source),
+           "--until-stdin-closes"]
+    # the child serves until its stdin closes: if this process dies, even by SIGKILL, the
+    # kernel closes the pipe and the child stops instead of lingering
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     paths: dict[str, str] = {}
     listed = threading.Event()
 
@@ -106,6 +115,7 @@ def _bench_in_child(cfg: BenchConfig, startup_s: float = 60.0):
                                f"{proc.poll()})")
         yield dict(paths)
     finally:
+        proc.stdin.close()  # type: ignore[union-attr]
         proc.terminate()
         try:
             proc.wait(10)
@@ -134,7 +144,25 @@ async def bench_session(cfg: BenchConfig, *, sim: bool = False, controller: str 
                 yield rt
             finally:
                 rt.shutdown()
-                await task
+                await _stopped(task)
+
+
+async def _stopped(task: asyncio.Task) -> None:
+    """Wait for the runtime task to end after ``shutdown()`` and re-raise its error. A runtime
+    stuck in a cycle is cancelled after ``STOP_TIMEOUT_S`` (its stacks logged), so that a
+    session always ends."""
+    done, _ = await asyncio.wait({task}, timeout=STOP_TIMEOUT_S)
+    if not done:
+        log.error("the runtime did not stop within %.0f s; cancelling it. Tasks:\n%s",
+                  STOP_TIMEOUT_S, task_stacks())
+        task.cancel()
+        done, _ = await asyncio.wait({task}, timeout=STOP_TIMEOUT_S)
+        if not done:
+            log.error("the runtime did not stop when cancelled either: abandoned")
+            return
+        if task.cancelled():
+            return
+    await task
 
 
 async def wait_for(rt: Runtime, states: set[State], timeout_s: float) -> State:

@@ -164,6 +164,29 @@ def test_live_once_shows_every_device():
 
 
 @pytest.mark.pty
+def test_sim_serve_stops_when_its_parent_goes():
+    """``--until-stdin-closes``: when the parent's end of the pipe closes (as it does when the
+    parent dies, even by SIGKILL), the simulated devices stop and their ptys go away."""
+    proc = subprocess.Popen([*BENCH, "sim", "serve", "--until-stdin-closes"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        paths = []
+        for line in proc.stdout:  # type: ignore[union-attr]
+            if line.startswith("bus "):
+                paths.append(line.split()[2])
+            if len(paths) == 4:
+                break
+        assert all(os.path.exists(p) for p in paths)
+        proc.stdin.close()  # type: ignore[union-attr]
+        assert proc.wait(20) == 0
+        assert not any(os.path.exists(p) for p in paths)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.pty
 def test_benchmarks_run_the_bench_in_a_child_process_and_probe_the_host():
     """``bench perf loop`` / ``--compare-pty`` plumbing: the twins in ``bench sim serve`` as a
     child process, every bus reached through the serial link, the child gone afterwards; and

@@ -137,6 +137,56 @@ def test_alarm_polls_yield_to_a_late_cycle_but_not_for_long():
     assert deferred == 0 and cycles >= 49
 
 
+def test_a_stalled_cycle_faults_and_logs_where_it_waits(caplog):
+    """Something else holds bus legs-b for 5 s (nothing in seabench does; a stuck client
+    could): the cycle waits on it, the stall watch faults the bench after 2 s and logs the
+    runtime task's chain of awaits, down to the bus lock."""
+    async def go():
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            async with rt.devices.links["legs-b"]._lock:
+                await asyncio.sleep(5.0)
+            await asyncio.sleep(1.0)
+            return rt.safety.state, rt.safety.fault_cause, rt.stalls
+    state, cause, stalls = clock.run(go(), virtual=True)
+    assert state is State.FAULT and cause.startswith("control loop stalled: a cycle unfinished")
+    assert stalls == 1
+    report = next(r.getMessage() for r in caplog.records if "control loop stalled" in r.getMessage()
+                  and "tasks:" in r.getMessage())
+    tasks = dict(line.strip().split(": ", 1) for line in report.splitlines()[1:])
+    assert "_read_phase" in tasks["runtime"]
+    assert "transact" in tasks["read legs-b"] and "acquire" in tasks["read legs-b"]
+
+
+def test_a_session_ends_even_when_its_runtime_cannot_stop(caplog):
+    """A bus held for 60 s keeps the runtime in its cycle, and then in switching the servos
+    off: leaving the session cancels it after STOP_TIMEOUT_S, then gives up on it after as
+    long again, instead of hanging."""
+    from bench.session import STOP_TIMEOUT_S
+
+    async def go():
+        loop = asyncio.get_running_loop()
+        lock = None
+
+        async def hold() -> None:
+            async with lock:
+                await asyncio.sleep(60.0)
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            lock = rt.devices.links["legs-b"]._lock
+            holder = asyncio.create_task(hold())
+            await asyncio.sleep(1.0)
+            t_exit = loop.time()
+        took = loop.time() - t_exit
+        await holder
+        return took
+    took = clock.run(go(), virtual=True)
+    assert STOP_TIMEOUT_S < took <= 2 * STOP_TIMEOUT_S + 0.5
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("the runtime did not stop within") for m in messages)
+    assert any("abandoned" in m for m in messages)
+
+
 def test_silent_leg_trips_after_the_configured_cycles():
     def unplug(rt):
         leg_twins(rt)[0].silent = True
