@@ -15,7 +15,6 @@ import asyncio
 import gc
 import logging
 import os
-import signal
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -34,6 +33,7 @@ from .config import BenchConfig
 from .devices import BenchDevices
 from .loopstats import LoopStats
 from .safety import CommandRefused, SafetyMachine, State
+from .taskdump import dump_tasks_on_sigusr1, task_stacks
 
 log = logging.getLogger(__name__)
 
@@ -195,7 +195,7 @@ class Runtime:
             self._tasks.append(asyncio.create_task(self._load_loop(), name="load-cylinder"))
         self._tasks.append(asyncio.create_task(self._stall_watch(), name="stall-watch"))
         loop = asyncio.get_running_loop()
-        dump = _dump_tasks_on_sigusr1(loop)
+        undo_dump = dump_tasks_on_sigusr1(loop)
         t_next = loop.time()
         # A full collection of this process's ~90,000 objects takes ~45 ms, a whole loop
         # period: freeze what exists after start-up, turn automatic collection off, and collect
@@ -227,8 +227,7 @@ class Runtime:
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
-            if dump:
-                loop.remove_signal_handler(signal.SIGUSR1)
+            undo_dump()
 
     async def _stall_watch(self) -> None:
         """A cycle waits only on bounded things (every transaction has a timeout). Should one
@@ -600,33 +599,3 @@ def _f(x: float) -> float | None:
 
 
 __all__ = ["Runtime", "CommandRefused", "DOFS"]
-
-
-def _dump_tasks_on_sigusr1(loop: asyncio.AbstractEventLoop) -> bool:
-    """``kill -USR1 PID`` logs every task's awaits (when the loop runs in the main thread)."""
-    if not hasattr(signal, "SIGUSR1"):
-        return False
-    try:
-        loop.add_signal_handler(signal.SIGUSR1,
-                                lambda: log.warning("tasks (SIGUSR1):\n%s", task_stacks(loop)))
-    except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
-        return False
-    return True
-
-
-def task_stacks(loop: asyncio.AbstractEventLoop | None = None) -> str:
-    """Every task of ``loop`` (default: the running one) with the chain of awaits it is
-    suspended in, outermost first: what a stalled loop is waiting for."""
-    out = []
-    for task in sorted(asyncio.all_tasks(loop), key=lambda t: t.get_name()):
-        chain, awaited = [], task.get_coro()
-        while awaited is not None and len(chain) < 30:
-            frame = getattr(awaited, "cr_frame", None) or getattr(awaited, "gi_frame", None)
-            if frame is None:  # a future (or another awaitable) at the bottom of the chain
-                chain.append(type(awaited).__name__)
-                break
-            chain.append(f"{frame.f_code.co_filename.rsplit('/', 2)[-1]}:{frame.f_lineno} "
-                         f"{frame.f_code.co_name}")
-            awaited = getattr(awaited, "cr_await", None) or getattr(awaited, "gi_yieldfrom", None)
-        out.append(f"  {task.get_name()}: " + " > ".join(chain))
-    return "\n".join(out)

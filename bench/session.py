@@ -20,8 +20,9 @@ from .config import BenchConfig
 from .devices import open_devices
 from .metrics import attitude_agreement, leg_metrics, tracking_metrics
 from .motionspec import PlannedMotion, preflight
-from .runtime import Runtime, task_stacks
+from .runtime import Runtime
 from .safety import State
+from .taskdump import task_stacks
 
 log = logging.getLogger(__name__)
 #: how long the runtime may take to stop (a cycle, then every servo off) before it is

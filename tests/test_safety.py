@@ -158,6 +158,21 @@ def test_a_stalled_cycle_faults_and_logs_where_it_waits(caplog):
     assert "transact" in tasks["read legs-b"] and "acquire" in tasks["read legs-b"]
 
 
+def test_sigusr1_logs_every_task_of_the_running_bench(caplog):
+    import os
+    import signal
+
+    async def go():
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            os.kill(os.getpid(), signal.SIGUSR1)
+            await asyncio.sleep(0.5)
+    clock.run(go(), virtual=True)
+    dump = next(r.getMessage() for r in caplog.records
+                if r.getMessage().startswith("tasks (SIGUSR1)"))
+    assert "runtime: " in dump and "poll-attitude: " in dump and "stall-watch: " in dump
+
+
 def test_a_session_ends_even_when_its_runtime_cannot_stop(caplog):
     """A bus held for 60 s keeps the runtime in its cycle, and then in switching the servos
     off: leaving the session cancels it after STOP_TIMEOUT_S, then gives up on it after as
