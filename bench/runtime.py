@@ -236,7 +236,7 @@ class Runtime:
         loop = asyncio.get_running_loop()
         limit_s = max(STALL_S, 10 * self.period_s)
         reported: float | None = None
-        while True:
+        while not self._stop.is_set():
             await asyncio.sleep(limit_s / 4)
             start = self._cycle_start
             if start is None or start == reported or loop.time() - start < limit_s:
@@ -489,7 +489,7 @@ class Runtime:
         hold_mm: float | None = None
         misses = 0
         on = False
-        while True:
+        while not self._stop.is_set():  # cancelled too; stopping does not rely on it alone
             try:
                 fb = await drive.read_feedback()
                 self.load_feedback = fb
@@ -523,7 +523,7 @@ class Runtime:
         period = 1.0 / rate
         loop = asyncio.get_running_loop()
         t_next = loop.time()
-        while True:
+        while not self._stop.is_set():  # cancelled too; stopping does not rely on it alone
             try:
                 if role == "attitude":
                     value = await dev.read()

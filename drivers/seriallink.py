@@ -142,9 +142,12 @@ class SerialLink(Link):
         self._pending, self._bad, self._rx = (req if expect_reply else None), None, b""
         try:
             # pymodbus enforces the timeout itself; the guard only bounds a wedged client
-            # (a reconnect loop, a lost future), so that no transaction outlives its bus
-            reply = await asyncio.wait_for(_call(client, req, not expect_reply),
-                                           timeout_s + wire_s + GUARD_S)
+            # (a reconnect loop, a lost future), so that no transaction outlives its bus.
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for drops a cancellation
+            # that arrives as the call completes, and a task that was told to stop polls on.
+            async with asyncio.timeout(timeout_s + wire_s + GUARD_S):
+                reply = await _call(client, req, not expect_reply)
+            _cancel_if_swallowed()
         except asyncio.TimeoutError:
             raise NoReply(f"pymodbus did not return within "
                           f"{(timeout_s + wire_s + GUARD_S) * 1e3:.0f} ms") from None
@@ -208,6 +211,15 @@ class SerialLink(Link):
         if future is not None and not future.done():
             future.set_exception(_BadReply())
         return data
+
+
+def _cancel_if_swallowed() -> None:
+    """Re-raise a cancellation that pymodbus' own ``asyncio.wait_for`` swallowed (Python 3.11
+    returns the reply when the cancellation and the reply arrive together, and only the task's
+    ``cancelling()`` count remembers it)."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError()
 
 
 def _call(client: AsyncModbusSerialClient, req: Request, no_reply: bool):

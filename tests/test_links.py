@@ -345,3 +345,41 @@ async def test_serve_forever_prints_one_port_per_bus() -> None:
     finally:
         stop.set()
         thread.join()
+
+
+# -- cancellation: a task told to stop must stop ---------------------------------------------
+async def test_wait_for_on_this_python_can_swallow_a_cancellation():
+    """Why the serial link does not use ``asyncio.wait_for`` and re-raises a swallowed
+    cancellation: on Python 3.11, a cancellation that arrives together with the result is
+    dropped and the result returned (fixed in 3.12). A sensor poller cancelled that way
+    polled on for ever, and the session that waited for it hung."""
+    import sys
+    fut = asyncio.get_running_loop().create_future()
+    waiter = asyncio.create_task(asyncio.wait_for(fut, 10.0))
+    await asyncio.sleep(0)          # the waiter now waits on fut
+    fut.set_result("reply")
+    waiter.cancel()                 # the same loop turn: reply and cancellation together
+    if sys.version_info < (3, 12):
+        assert await waiter == "reply" and waiter.cancelling() == 1   # swallowed
+    else:
+        with pytest.raises(asyncio.CancelledError):
+            await waiter
+
+
+async def test_a_swallowed_cancellation_is_raised_again():
+    """The same race, followed by the link's check: the poller stops instead of polling on."""
+    from drivers.seriallink import _cancel_if_swallowed
+    fut = asyncio.get_running_loop().create_future()
+    went_on = []
+
+    async def poller() -> None:
+        reply = await asyncio.wait_for(fut, 10.0)   # as pymodbus awaits its reply
+        _cancel_if_swallowed()
+        went_on.append(reply)                        # what a poller does next
+    task = asyncio.create_task(poller())
+    await asyncio.sleep(0)
+    fut.set_result("reply")
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert went_on == []
