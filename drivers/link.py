@@ -72,20 +72,25 @@ class DeviceStats:
         self.last_error: str = ""
 
     def percentile_ms(self, q: float) -> float | None:
-        if not self.latencies_s:
-            return None
-        data = sorted(self.latencies_s)
-        k = min(len(data) - 1, max(0, int(round(q / 100 * (len(data) - 1)))))
-        return data[k] * 1e3
+        return _percentile_ms(sorted(self.latencies_s), q)
 
     def as_dict(self) -> dict[str, Any]:
+        data = sorted(self.latencies_s)  # once for all three figures
         return {
             "transactions": self.transactions, "ok": self.ok, "timeouts": self.timeouts,
             "bad_frames": self.bad_frames, "exceptions": self.exceptions, "retries": self.retries,
-            "latency_p50_ms": self.percentile_ms(50), "latency_p99_ms": self.percentile_ms(99),
-            "latency_max_ms": max(self.latencies_s) * 1e3 if self.latencies_s else None,
+            "latency_p50_ms": _percentile_ms(data, 50), "latency_p99_ms": _percentile_ms(data, 99),
+            "latency_max_ms": _percentile_ms(data, 100),
             "last_seen_wall": self.last_seen_wall, "last_error": self.last_error,
         }
+
+
+def _percentile_ms(data: list[float], q: float) -> float | None:
+    """The ``q``-th percentile of sorted latencies in s, as ms (nearest rank); None if empty."""
+    if not data:
+        return None
+    k = min(len(data) - 1, max(0, int(round(q / 100 * (len(data) - 1)))))
+    return data[k] * 1e3
 
 
 class NoReply(Exception):

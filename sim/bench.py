@@ -83,9 +83,6 @@ class PlatformPlant:
         ``_arm_due_s`` behind the plant's last update, which runs ``_acc`` behind now."""
         return self.arm.readings_ahead(self._acc + self._arm_due_s, self._acc)
 
-    def leg_lengths_m(self) -> np.ndarray:
-        return self.geom.leg_min_m + np.array([tw.position_mm for tw in self.legs]) * 1e-3
-
     def step(self, dt: float) -> None:
         self._acc += dt
         self.t_s += dt
