@@ -6,6 +6,7 @@ References: Modbus over Serial Line v1.02 (character of 11 bits, t1.5/t3.5 rules
 """
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 
@@ -32,11 +33,26 @@ def _make_crc_table() -> list[int]:
 _CRC_TABLE = _make_crc_table()
 
 
+#: CRCs of recent frames by content: a frame's CRC is computed where it is encoded and looked
+#: up where it is checked, and a control loop sends the same requests (and write echoes) over
+#: and over. Bounded: cleared when full.
+_CRC_MEMO: dict[bytes, int] = {}
+_CRC_MEMO_MAX = 4096
+
+
 def crc16(data: bytes) -> int:
     """Modbus CRC-16 (polynomial 0xA001 reflected, initial 0xFFFF)."""
+    key = bytes(data)
+    crc = _CRC_MEMO.get(key)
+    if crc is not None:
+        return crc
     crc = 0xFFFF
-    for b in data:
-        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ b) & 0xFF]
+    table = _CRC_TABLE
+    for b in key:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+    if len(_CRC_MEMO) >= _CRC_MEMO_MAX:
+        _CRC_MEMO.clear()
+    _CRC_MEMO[key] = crc
     return crc
 
 
@@ -85,11 +101,12 @@ class LineSettings:
     stopbits: int = 2
     bytesize: int = 8
 
-    @property
+    # (computed once per instance: every transaction asks for them, links and buses alike)
+    @functools.cached_property
     def char_s(self) -> float:
         return char_time_s(self.baudrate, self.parity, self.stopbits, self.bytesize)
 
-    @property
+    @functools.cached_property
     def t35_s(self) -> float:
         return t35_s(self.baudrate, self.parity, self.stopbits, self.bytesize)
 
@@ -145,8 +162,14 @@ def encode_write_single(unit: int, address: int, value: int) -> bytes:
 
 def encode_write_multiple(unit: int, address: int, values: list[int]) -> bytes:
     body = struct.pack(">BBHHB", unit, WRITE_MULTIPLE, address, len(values), 2 * len(values))
-    body += struct.pack(f">{len(values)}H", *[v & 0xFFFF for v in values])
+    body += _words(len(values)).pack(*[v & 0xFFFF for v in values])
     return add_crc(body)
+
+
+@functools.lru_cache(maxsize=256)
+def _words(count: int) -> struct.Struct:
+    """The big-endian codec of ``count`` 16-bit words (compiled once per count)."""
+    return struct.Struct(f">{count}H")
 
 
 def expected_request_length(buf: bytes) -> int | None:
@@ -204,14 +227,14 @@ def decode_request(adu: bytes) -> Request:
         address, count, nbytes = struct.unpack(">HHB", adu[2:7])
         if nbytes != 2 * count or len(adu) != 9 + nbytes:
             raise ValueError("byte count does not match register count")
-        values = struct.unpack(f">{count}H", adu[7:7 + nbytes])
-        return Request(unit, fc, address, count, tuple(values))
+        values = _words(count).unpack(adu[7:7 + nbytes])
+        return Request(unit, fc, address, count, values)
     return Request(unit, fc, 0, 0)
 
 
 def encode_read_response(unit: int, function: int, values: list[int]) -> bytes:
     body = struct.pack(">BBB", unit, function, 2 * len(values))
-    body += struct.pack(f">{len(values)}H", *[v & 0xFFFF for v in values])
+    body += _words(len(values)).pack(*[v & 0xFFFF for v in values])
     return add_crc(body)
 
 
@@ -256,7 +279,7 @@ def decode_response(req: Request, adu: bytes) -> list[int]:
         nbytes = adu[2]
         if nbytes != 2 * req.count or len(adu) != 5 + nbytes:
             raise FrameError(f"read reply with {nbytes} data bytes, expected {2 * req.count}")
-        return list(struct.unpack(f">{req.count}H", adu[3:3 + nbytes]))
+        return list(_words(req.count).unpack(adu[3:3 + nbytes]))
     if fc in (WRITE_SINGLE, WRITE_MULTIPLE):
         if len(adu) != 8:
             raise FrameError(f"write reply of {len(adu)} bytes")

@@ -54,6 +54,12 @@ _VOLATILE = {p.address for p in B2_PARAMS.values() if p.volatile}
 _DI_ADDRS = [_ADDR[B2_DI_PARAMS[di]] for di in sorted(B2_DI_PARAMS)]   # DI1..DI9
 _MONITORS = [_ADDR[f"P0-{17 + k}"] for k in range(5)]                 # P0-17..P0-21
 _SPEED_CMDS = {sel: _REG[name] for sel, name in B2_SPEED_SELECT.items()}
+_CM_REGS = [_REG[f"P0-{9 + k:02d}"] for k in range(5)]                # CM1..CM5 (P0-09..)
+#: the addresses every request or physics step looks at (looked up once)
+_P0_01, _P0_46, _P3_03, _P3_04 = (_ADDR[n] for n in ("P0-01", "P0-46", "P3-03", "P3-04"))
+_P3_06, _P4_07 = _ADDR["P3-06"], _ADDR["P4-07"]
+_P1_44, _P1_45, _P1_01, _P2_30 = _ADDR["P1-44"], _ADDR["P1-45"], _ADDR["P1-01"], _ADDR["P2-30"]
+_P3_00, _P3_01, _P3_02 = _ADDR["P3-00"], _ADDR["P3-01"], _ADDR["P3-02"]
 #: the line ``bench devices commission`` sets (docs/devices.md, "ASD-B2 commissioning")
 _COMMISSIONED_LINE = LineSettings(115200, "N", 2)
 
@@ -143,6 +149,8 @@ class AsdB2Twin(Twin):
         self.wildcard_reply_unit = wildcard_reply_unit  # [U]: "request" echoes 0xFF, "own"
         self._hardware_di = 0                # CN1 levels for DIs not taken over by P3-06
         self._drive_cache: tuple[bool, float, float] | None = None
+        self._egear_key: tuple | None = None   # (encoder_ppr, P1-44 and P1-45 words) of _puu
+        self._puu = 0.0
         self.eeprom_writes = 0
         #: the last accepted writes, (address, words); bounded like the request log
         self.write_log: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=LOG_REQUESTS)
@@ -253,9 +261,14 @@ class AsdB2Twin(Twin):
         per change: the physics step runs every millisecond, the registers change only on
         writes."""
         if self._drive_cache is None:
-            # PUU = pulses * M / N1 (E-gear P1-45 over P1-44)
-            puu = self.encoder_ppr * self.param("P1-45") / max(1, self.param("P1-44"))
-            self._drive_cache = (self._function(B2_DI_SON), self._commanded_rpm(), puu)
+            # PUU = pulses * M / N1 (E-gear P1-45 over P1-44), decoded again only when its
+            # words change (every speed command clears this cache)
+            h = self.holding
+            egear = (self.encoder_ppr, h[_P1_44], h[_P1_44 + 1], h[_P1_45], h[_P1_45 + 1])
+            if egear != self._egear_key:
+                self._egear_key = egear
+                self._puu = self.encoder_ppr * self.param("P1-45") / max(1, self.param("P1-44"))
+            self._drive_cache = (self._function(B2_DI_SON), self._commanded_rpm(), self._puu)
         return self._drive_cache
 
     @property
@@ -294,10 +307,11 @@ class AsdB2Twin(Twin):
 
     # -- DIs ------------------------------------------------------------------------------
     def _function(self, function: int) -> bool:
-        mask = self.holding[_ADDR["P3-06"]]
-        levels = (self.holding[_ADDR["P4-07"]] & mask) | (self.hardware_di & ~mask)
+        holding = self.holding
+        mask = holding[_P3_06]
+        levels = (holding[_P4_07] & mask) | (self._hardware_di & ~mask)
         for di, address in enumerate(_DI_ADDRS):
-            code = self.holding[address]
+            code = holding[address]
             if code & 0xFF == function:
                 level = bool(levels >> di & 1)
                 if level == bool(code & B2_DI_A_CONTACT):
@@ -305,7 +319,7 @@ class AsdB2Twin(Twin):
         return False
 
     def _commanded_rpm(self) -> float:
-        mode = self.holding[_ADDR["P1-01"]]
+        mode = self.holding[_P1_01]
         if mode & 0xFF not in (B2_MODE_S, B2_MODE_SZ):  # other modes are not simulated
             return 0.0
         sel = self._function(B2_DI_SPD0) | self._function(B2_DI_SPD1) << 1
@@ -345,8 +359,8 @@ class AsdB2Twin(Twin):
         if not self._ram_only and not set(addrs) <= _VOLATILE:
             self.eeprom_writes += 1
             self.eeprom.update({a: self.holding[a] for a in addrs if a not in _VOLATILE})
-        self._ram_only = self.holding[_ADDR["P2-30"]] == B2_INH_RAM_ONLY
-        if _ADDR["P0-01"] in addrs and self.holding[_ADDR["P0-01"]] == 0:
+        self._ram_only = self.holding[_P2_30] == B2_INH_RAM_ONLY
+        if _P0_01 in addrs and self.holding[_P0_01] == 0:
             self._try_reset()  # reset by writing 0 to P0-01 [U]
         arst = self._function(B2_DI_ARST)
         if arst and not self._arst:
@@ -362,11 +376,11 @@ class AsdB2Twin(Twin):
         code tables of P3-00..P3-02. A 32-bit value is checked at its high word, the write
         that completes it."""
         v = self.holding[a]
-        if a == _ADDR["P3-00"]:
+        if a == _P3_00:
             return 1 <= v <= 0x7F or v == B2_WILDCARD_UNIT
-        if a == _ADDR["P3-01"]:
+        if a == _P3_01:
             return v <= 0x0FFF and all((v >> s & 0xF) in B2_BAUD_CODES for s in (0, 4))
-        if a == _ADDR["P3-02"] and not all((v >> s & 0xF) <= B2_PROTOCOL_CODE_MAX
+        if a == _P3_02 and not all((v >> s & 0xF) <= B2_PROTOCOL_CODE_MAX
                                            for s in (0, 4)):
             return False
         p = _PARAM_AT.get(a)
@@ -383,23 +397,23 @@ class AsdB2Twin(Twin):
 
     def _refresh(self) -> None:
         # P0-01: the AL number, as decimal (AL020 -> 20) or as hex digits (-> 0x0020) [I]
+        holding = self.holding
         alarm = int(str(self._alarm), 16) if self.setup.alarm_code_hex else self._alarm
-        self.holding[_ADDR["P0-01"]] = alarm & 0xFFFF
+        holding[_P0_01] = alarm & 0xFFFF
         values = self._monitor_values()
-        for k, select in enumerate(_MONITORS):
+        for reg, select in zip(_CM_REGS, _MONITORS):
             # CM1..CM5 (P0-09..P0-13): i32, low word at the lower address
             raw = max(-(1 << 31), min((1 << 31) - 1,
-                                      int(round(values.get(self.holding[select], 0)))))
-            self.set(_REG[f"P0-{9 + k:02d}"], raw)
+                                      int(round(values.get(holding[select], 0)))))
+            self.set(reg, raw)
         bits = B2_STATUS_BITS
         status = ((self._alarm == 0) << bits["SRDY"] | self.servo_on << bits["SON"]
                   | (abs(self._speed_rpm) < 10) << bits["ZSPD"]
                   | (self._alarm != 0) << bits["ALRM"])
-        self.holding[_ADDR["P0-46"]] = status
+        holding[_P0_46] = status
         # P4-07 reads back the combined DI state: software bits where P3-06 says so, CN1 else.
-        mask = self.holding[_ADDR["P3-06"]]
-        sw = self.holding[_ADDR["P4-07"]]
-        self.holding[_ADDR["P4-07"]] = (sw & mask) | (self.hardware_di & ~mask & 0x1FF)
+        mask = holding[_P3_06]
+        holding[_P4_07] = (holding[_P4_07] & mask) | (self._hardware_di & ~mask & 0x1FF)
 
     def _monitor_values(self) -> dict[int, float]:
         """Every simulated monitor code's value now, in device units (PUU, 0.1 rpm, %...)."""
@@ -426,8 +440,9 @@ class AsdB2Twin(Twin):
         # ``_settle`` integrates when the state is next looked at
         self._t_s += dt
         self._lag_s += dt
-        if self.holding[_ADDR["P3-04"]]:  # 0 disables the drive's comm watchdog
-            self._watchdog()
+        code = self.holding[_P3_04]      # 0 disables the drive's comm watchdog
+        if code and self._t_s - self._last_comm_s > code * self.watchdog_unit_s:
+            self._watchdog()             # (which checks it all again)
 
     def _settle(self) -> None:
         """Integrate the time stepped since the last look, exactly: the command is constant
@@ -485,7 +500,8 @@ class AsdB2Twin(Twin):
         self._torque_pct = (inertial + load) / self.rated_torque_nm * 100
 
     def _end_stops(self) -> None:
-        mm = self.travel_mm  # the stops are where the rod is, whatever the drive counts
+        # the stops are where the rod is (``travel_mm``, settled here), whatever the drive counts
+        mm = self._motor_rev * self.mm_per_rev + self.rod_offset_mm
         if self.stroke_min_mm - 1e-6 <= mm <= self.stroke_max_mm + 1e-6:
             return
         edge = self.stroke_max_mm if mm > self.stroke_max_mm else self.stroke_min_mm
@@ -496,9 +512,9 @@ class AsdB2Twin(Twin):
         self._cmd_rev = self._motor_rev
 
     def _watchdog(self) -> None:
-        timeout = self.holding[_ADDR["P3-04"]] * self.watchdog_unit_s
+        timeout = self.holding[_P3_04] * self.watchdog_unit_s
         if timeout and self._alarm == 0 and self._t_s - self._last_comm_s > timeout:
-            if self.holding[_ADDR["P3-03"]]:  # P3-03=1: fault and stop [I]
+            if self.holding[_P3_03]:  # P3-03=1: fault and stop [I]
                 # (up to this step the drive ran on: ``inject_alarm`` settles first)
                 self.inject_alarm(B2_AL_COMM_TIMEOUT)
             self._last_comm_s = self._t_s

@@ -104,11 +104,15 @@ class DynamicLegs:
         self.r = np.asarray(lead_m, dtype=float) / (2 * math.pi)   # m of travel per rad
         self.j_motor = p.motor_inertia_kg_m2 + p.screw_inertia_kg_m2
         self.t_max = p.torque_limit_pct / 100 * p.rated_torque_nm
+        self._t_max2 = self.t_max ** 2
         self.t_coulomb = p.coulomb_torque_nm
         self.t_static = p.coulomb_torque_nm * p.stribeck_ratio
         self.t_stribeck = self.t_static - self.t_coulomb
         self.inv_w_stribeck = np.abs(self.r) / (p.stribeck_speed_mm_s * 1e-3)
         self.half_gap_m = p.backlash_mm * 1e-3 / 2
+        self._half_gap, self._minus_half_gap = self.half_gap_m, -self.half_gap_m
+        self._efficiency, self._inv_efficiency = p.screw_efficiency, 1.0 / p.screw_efficiency
+        self._r_per_s: dict[int, np.ndarray] = {}   # r / (steps h), by steps
         self.k_n_m = p.axial_stiffness_n_per_um * 1e6
         self.xu = np.zeros(6 * n)
         self.gap_m = np.zeros(n)          # rod minus nut, within ±half the backlash
@@ -202,7 +206,7 @@ class DynamicLegs:
         losses add to the torque while the motor drives the load, subtract when driven), the
         backlash and the deflection are evaluated once per call, which is once per bus
         transaction or world sub-step (at most 4 ms)."""
-        n, p, xu = self.n, self.p, self.xu
+        n, xu = self.n, self.xu
         rpm_cmd = tuple(rpm_cmd)
         if rpm_cmd != self._rpm_cmd:
             self._rpm_cmd = rpm_cmd
@@ -216,18 +220,20 @@ class DynamicLegs:
         on_array = None if all(on) else np.array(on, dtype=bool)
         force = self.f_static + self.coupling @ self.accel
         t_load = self.r * force
-        t_load *= np.where(t_load * xu[n:2 * n] > 0, 1.0 / p.screw_efficiency,
-                           p.screw_efficiency)
+        t_load *= np.where(t_load * xu[n:2 * n] > 0, self._inv_efficiency, self._efficiency)
         np.negative(t_load, out=xu[5 * n:])
         theta0, w0 = xu[:n].copy(), xu[n:2 * n].copy()
         for _ in range(steps):
             if self._ramping:
                 self._ramp(accel_max * self.h)
             self._step(on_array)
-        self.accel = (xu[n:2 * n] - w0) * (self.r / (steps * self.h))
+        per_s = self._r_per_s.get(steps)
+        if per_s is None:
+            per_s = self._r_per_s[steps] = self.r / (steps * self.h)
+        self.accel = (xu[n:2 * n] - w0) * per_s
         # backlash: the rod stays where it was until the nut has taken up the gap
         self.gap_m = np.minimum(np.maximum(self.gap_m - (xu[:n] - theta0) * self.r,
-                                           -self.half_gap_m), self.half_gap_m)
+                                           self._minus_half_gap), self._half_gap)
         self.force_n = force + self.m_reflected * self.accel
 
     def _ramp(self, lim: float) -> None:
@@ -247,15 +253,19 @@ class DynamicLegs:
         # curve against its speed; otherwise friction takes whatever torque would hold it
         # still, up to the static friction, and a leg pushed harder breaks away
         s0 = np.sign(w0)
-        t_moving = s0 * (self._t_coulomb + self._t_stribeck * np.exp(
-            self._minus_one * (np.abs(w0) * self.inv_w_stribeck) ** self._exponent))
+        stribeck = np.exp(self._minus_one * (np.abs(w0) * self.inv_w_stribeck)
+                          ** self._exponent)
+        # |friction| of a moving leg; it stays moving when s0·(w_free − g·s0·|T|) > 0, i.e.
+        # s0·w_free > g·|T| (s0 = ±1 makes the two exact equals; s0 = 0 is never moving)
+        magnitude = self._t_coulomb + self._t_stribeck * stribeck
+        t_moving = s0 * magnitude
         w_free = x[n:2 * n]
-        moving = s0 * (w_free - self._g * t_moving) > 0.0
+        moving = s0 * w_free > self._g * magnitude
         t_hold = np.minimum(np.maximum(w_free * self._inv_g, self._minus_t_static),
                             self._t_static)
         x -= self._gamma_t @ (t_hold + moving * (t_moving - t_hold))
         torque = x[3 * n:]
-        if torque @ torque > self.t_max ** 2 and np.abs(torque).max() > self.t_max:
+        if torque @ torque > self._t_max2 and np.abs(torque).max() > self.t_max:
             clipped = np.abs(torque) > self.t_max   # torque limit: the integrator holds
             x[2 * n:3 * n][clipped] = xu[2 * n:3 * n][clipped]
             np.clip(torque, -self.t_max, self.t_max, out=torque)

@@ -40,6 +40,23 @@ def setup_of(cls: type[_Setup], options: Any) -> _Setup:
     return cls(**values)
 
 
+#: per register, what ``Twin.set`` needs of it, looked up once: the twins set a dozen
+#: registers at every poll (keyed by identity; the register itself is kept to check it)
+_CODECS: dict[int, tuple] = {}
+
+
+def _codec(reg: Reg) -> tuple:
+    c = _CODECS.get(id(reg))
+    if c is None or c[0] is not reg:
+        if len(_CODECS) > 4096:         # registers made on the fly: stay bounded
+            _CODECS.clear()
+        lo, hi = reg.raw_range()
+        c = _CODECS[id(reg)] = (reg, reg.function == rtu.READ_INPUT, reg.address, reg.offset,
+                                reg.scale, reg.is_float, lo, hi, reg.words,
+                                reg.word_order == "little")
+    return c
+
+
 ILLEGAL_FUNCTION = 1
 ILLEGAL_ADDRESS = 2
 ILLEGAL_VALUE = 3
@@ -91,13 +108,21 @@ class Twin:
 
     def set(self, reg: Reg, value: float) -> None:
         """Set an engineering value, bypassing write protection (the physics side)."""
-        raw = (value - reg.offset) / reg.scale
-        if not reg.is_float:
-            lo, hi = reg.raw_range()
-            raw = int(min(max(round(raw), lo), hi))
-        bank = self.bank(reg.function)
-        for i, w in enumerate(reg.raw_to_words(raw)):
-            bank[reg.address + i] = w
+        _, is_input, address, offset, scale, is_float, lo, hi, words, little = _codec(reg)
+        raw = (value - offset) / scale
+        bank = self.input if is_input else self.holding
+        if is_float:
+            for i, w in enumerate(reg.raw_to_words(raw)):
+                bank[address + i] = w
+            return
+        raw = int(min(max(round(raw), lo), hi))
+        # the integer types' words, as Reg.raw_to_words packs them (two's complement)
+        if words == 1:
+            bank[address] = raw & 0xFFFF
+        elif little:
+            bank[address], bank[address + 1] = raw & 0xFFFF, (raw >> 16) & 0xFFFF
+        else:
+            bank[address], bank[address + 1] = (raw >> 16) & 0xFFFF, raw & 0xFFFF
 
     # -- behaviour hooks ----------------------------------------------------------------
     def accepts(self, unit: int) -> bool:
@@ -148,19 +173,19 @@ class Twin:
                 return ILLEGAL_VALUE
             bank = self.bank(fc)
             addrs = range(req.address, req.address + req.count)
-            if any(a not in bank for a in addrs):
+            if not all(map(bank.__contains__, addrs)):
                 return ILLEGAL_ADDRESS
             err = self.on_read(fc, req.address, req.count)
             if err:
                 return err
-            return rtu.encode_read_response(self.unit, fc, [bank[a] for a in addrs])
+            return rtu.encode_read_response(self.unit, fc, list(map(bank.__getitem__, addrs)))
         if fc in (rtu.WRITE_SINGLE, rtu.WRITE_MULTIPLE):
             if fc == rtu.WRITE_MULTIPLE and not 1 <= req.count <= self.max_write_words:
                 return ILLEGAL_VALUE
             addrs = range(req.address, req.address + req.count)
-            if any(a not in self.holding for a in addrs):
+            if not all(map(self.holding.__contains__, addrs)):
                 return ILLEGAL_ADDRESS
-            if not self.writable_any and any(a not in self.writable for a in addrs):
+            if not self.writable_any and not all(map(self.writable.__contains__, addrs)):
                 return ILLEGAL_ADDRESS
             before = {a: self.holding[a] for a in addrs}
             for a, v in zip(addrs, req.values):

@@ -44,10 +44,55 @@ from .twin import ILLEGAL_FUNCTION, Twin
 G0_M_S2 = 9.80665
 _COMM = (WIT_BAUD, WIT_IICADDR)
 _BAUD_CODE = {baud: code for code, baud in WIT_BAUD_CODES.items()}
+#: the data registers each poll writes, in order
+_ACC = tuple(WIT_DATA[f"a{axis}"] for axis in "xyz")
+_GYRO = tuple(WIT_DATA[f"g{axis}"] for axis in "xyz")
+_ANGLES_TEMP = tuple(WIT_DATA[name] for name in ("roll", "pitch", "yaw", "temp"))
+_QUATERNION = tuple(WIT_DATA[f"q{i}"] for i in range(4))
+_Q0 = WIT_DATA["q0"].address
 
 
 def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
+
+
+def _zyx_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), with the very arithmetic of scipy's
+    ``Rotation.from_euler("ZYX", [yaw, pitch, roll])`` (intrinsic: (qZ qY) qX, each product
+    p q = (p_w q + q_w p + p x q, p_w q_w - p.q)), so the results are the same to the bit;
+    scipy's Rotation costs ~50 us a call, and the sensor's pose changes at every poll."""
+    sz, wz = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+    sy, wy = math.sin(pitch / 2.0), math.cos(pitch / 2.0)
+    sx, wx = math.sin(roll / 2.0), math.cos(roll / 2.0)
+    x, y, z, w = 0.0, 0.0, sz, wz
+    for qx, qy, qw in ((0.0, sy, wy), (sx, 0.0, wx)):    # times (0, sy, 0, wy), (sx, 0, 0, wx)
+        qz = 0.0
+        x, y, z, w = (w * qx + qw * x + (y * qz - z * qy), w * qy + qw * y + (z * qx - x * qz),
+                      w * qz + qw * z + (x * qy - y * qx), w * qw - x * qx - y * qy - z * qz)
+    return x, y, z, w
+
+
+def _zyx_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The rotation matrix (body -> world) as ``Rotation.as_matrix`` forms it."""
+    x, y, z, w = _zyx_quaternion(roll, pitch, yaw)
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array([[x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
+                     [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
+                     [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2]])
+
+
+def _zyx_quaternion_deg(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
+    """(w, x, y, z) from degrees, canonical (w >= 0; at w = 0 the first non-zero component
+    positive), as ``Rotation.from_euler("ZYX", ..., degrees=True).as_quat(canonical=True,
+    scalar_first=True)`` gives it."""
+    k = math.pi / 180.0
+    x, y, z, w = _zyx_quaternion(roll * k, pitch * k, yaw * k)
+    q = (w, x, y, z)
+    for c in q:
+        if c != 0.0:
+            return q if c > 0.0 else tuple(-c for c in q)
+    return q
 
 
 class Wt901Twin(Twin):
@@ -112,6 +157,9 @@ class Wt901Twin(Twin):
     @property
     def rotation(self) -> Rotation:
         """The sensor's true attitude (body -> world)."""
+        if self._rotation is None:      # a poll kept only the matrix and its angles
+            roll, pitch, yaw = self._rpy_rad
+            self._rotation = Rotation.from_euler("ZYX", [yaw, pitch, roll])
         return self._rotation
 
     @rotation.setter
@@ -123,14 +171,15 @@ class Wt901Twin(Twin):
 
     def _apply_motion(self, rpy_rad: Sequence[float], omega_rad_s: Sequence[float],
                       acc_m_s2_world: Sequence[float], *, omega_in_body: bool = False) -> None:
-        roll, pitch, yaw = rpy_rad
-        rot = Rotation.from_euler("ZYX", [yaw, pitch, roll])
+        roll, pitch, yaw = (float(a) for a in rpy_rad)
         if abs(pitch) < 0.5 * math.pi:
-            # the Euler angles are the ones given (yaw wrapped): no round trip through scipy
-            self._rotation, self._matrix = rot, rot.as_matrix()
+            # the Euler angles are the ones given (yaw wrapped): no round trip through scipy,
+            # whose Rotation is built only if someone asks for it (``rotation``)
+            self._rotation, self._rpy_rad = None, (roll, pitch, yaw)
+            self._matrix = _zyx_matrix(roll, pitch, yaw)
             self._euler_zyx_deg = np.degrees([math.remainder(yaw, 2 * math.pi), pitch, roll])
         else:
-            self.rotation = rot
+            self.rotation = Rotation.from_euler("ZYX", [yaw, pitch, roll])
         to_body = self._matrix.T
         omega = np.asarray(omega_rad_s, float)
         self.omega_body_rad_s = omega if omega_in_body else to_body @ omega
@@ -151,19 +200,17 @@ class Wt901Twin(Twin):
         n = self.rng.normal
         roll, pitch, yaw = np.array(self.attitude_deg()) + n(0, self.noise_angle_deg, 3)
         roll, yaw = _wrap_deg(roll), _wrap_deg(yaw)
-        acc = self.specific_force_g() + self.acc_bias_g + n(0, self.noise_acc_g, 3)
-        gyro = np.degrees(self.omega_body_rad_s) + n(0, self.noise_gyro_dps, 3)
-        for axis, i in zip("xyz", range(3)):
-            self.set(WIT_DATA[f"a{axis}"], acc[i])
-            self.set(WIT_DATA[f"g{axis}"], gyro[i])
-        for name, value in (("roll", roll), ("pitch", pitch), ("yaw", yaw),
-                            ("temp", self.temperature_c)):
-            self.set(WIT_DATA[name], value)
+        acc = (self.specific_force_g() + self.acc_bias_g + n(0, self.noise_acc_g, 3)).tolist()
+        gyro = (np.degrees(self.omega_body_rad_s) + n(0, self.noise_gyro_dps, 3)).tolist()
+        for reg_a, reg_g, a, g in zip(_ACC, _GYRO, acc, gyro):
+            self.set(reg_a, a)
+            self.set(reg_g, g)
+        for reg, value in zip(_ANGLES_TEMP, (roll, pitch, yaw, self.temperature_c)):
+            self.set(reg, value)
         if with_quaternion:
-            quat = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_quat(
-                canonical=True, scalar_first=True)
-            for i, value in enumerate(quat):
-                self.set(WIT_DATA[f"q{i}"], value)
+            quat = _zyx_quaternion_deg(float(roll), float(pitch), float(yaw))
+            for reg, value in zip(_QUATERNION, quat):
+                self.set(reg, value)
 
     # -- protocol -----------------------------------------------------------------------
     @property
@@ -181,9 +228,8 @@ class Wt901Twin(Twin):
     def on_read(self, function: int, address: int, count: int) -> int | None:
         if self.motion_source is not None:
             self._apply_motion(*self.motion_source())
-        q0 = WIT_DATA["q0"].address
         # fresh noise on every poll, as from a sensor sampling continuously
-        self.publish(with_quaternion=address <= q0 + 3 and address + count > q0)
+        self.publish(with_quaternion=address <= _Q0 + 3 and address + count > _Q0)
         return None
 
     def handle(self, req: Request) -> bytes | None:
