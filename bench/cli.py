@@ -3,6 +3,8 @@
     bench live [--sim] [--config FILE]          every device's decoded readings, live
     bench serve [--sim] [--host H] [--port P]   the browser dashboard
     bench play PRESET | --profile CSV | --jonswap HS,TP,GAMMA,SEED [--fast] [--json]
+    bench play ... --iterate N | --drive RUN    drive iteration against the target
+    bench identify [--sim] [--fast] [--json]    the platform's FRF per DOF, stored with the run
     bench check [CAMPAIGN | PRESET ...]         pre-flight only
     bench run CAMPAIGN [--sim] [--fast] [--json]
     bench report RUN|CAMPAIGN
@@ -37,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "serve": ("web.serve", "main_serve", "serve the browser dashboard"),
     "play": ("bench.play", "main_play", "play a sea state on the platform and print tracking metrics"),
     "check": ("bench.play", "main_check", "pre-flight a motion or a campaign without moving anything"),
+    "identify": ("bench.identify", "main_identify", "measure the platform's frequency response per DOF (for drive iteration)"),
     "run": ("bench.campaign", "main_run", "run a test campaign"),
     "report": ("bench.report", "main_report", "write the HTML report of a run or a campaign"),
     "runs": ("bench.runs_cli", "main_runs", "list, show, export and import recorded runs"),

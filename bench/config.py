@@ -236,10 +236,10 @@ class DynamicPlantConfig(_Model):
 
 
 class SimConfig(_Model):
-    plant: Literal["ideal", "dynamic"] = Field("ideal", description=(
+    plant: Literal["ideal", "dynamic"] = Field("dynamic", description=(
         "the legs' motion: 'ideal' each drive a first-order speed lag (drive_speed_tau_s, "
-        "drive_accel_max_rpm_s); 'dynamic' sim/plant.py with [sim.dynamic] (not yet the "
-        "default: a power cycle mid-run after earlier sessions still ends on an end stop)"))
+        "drive_accel_max_rpm_s); 'dynamic' (the default) sim/plant.py with [sim.dynamic]: "
+        "PI speed loop, friction, backlash, the top's mass"))
     dynamic: DynamicPlantConfig = DynamicPlantConfig()
     wire_timing: bool = True
     commissioned: bool = True
@@ -254,6 +254,39 @@ class SimConfig(_Model):
     drive_accel_max_rpm_s: float = Field(30000.0, gt=0, le=3e6, description=(
         "acceleration cap of each simulated ASD-B2 (both plants: the drive's P1-34/P1-35 "
         "command ramp); at most 3000 r/min in P1-34's 1 ms minimum"))
+
+
+class ApcConfig(_Model):
+    """Online amplitude/phase control of periodic motions (``controllers/apc.py``): each
+    DOF's command is corrected in gain and phase from the fitted response, cycle by cycle."""
+
+    enabled: bool = Field(False, description=(
+        "off by default: the command played is then exactly the one asked for, and on the "
+        "simulated dynamic plant the uncorrected Table 7 errors are already 0.03-0.13 % and "
+        "0.01-0.03 deg (bench perf tracking); turn it on for a bench that misses them"))
+    gain: float = Field(0.8, gt=0, le=1, description="step towards the fitted inverse, 0 < g <= 1")
+    max_amplitude_pct: float = Field(20.0, ge=0, le=100, description="bound on the gain correction")
+    max_phase_deg: float = Field(30.0, ge=0, le=90, description="bound on the phase correction")
+    blend_cycles: float = Field(0.5, ge=0.05, le=5, description=(
+        "a correction blends in over this many of the DOF's periods (quintic: no step in "
+        "position, velocity or acceleration)"))
+
+
+class CompensationConfig(_Model):
+    """Feedforward of what a leg loses at each velocity reversal (``controllers.leg_control.
+    ReversalCompensation``): the drive's friction lost motion and the rod's backlash."""
+
+    enabled: bool = False
+    reversal_mm: float = Field(0.1, ge=0, le=2, description=(
+        "travel fed forward at each reversal, about the drive's lost motion 2 r T_c / (J KVP "
+        "KVI) (0.13 mm for the simulated ASD-B2: 0.1 N m Coulomb, KVP 500, KVI 100, 10 mm "
+        "lead); 0.1 mm gave the least RMS on the simulated moderate sea (0.13 the least peak, "
+        "at more amplitude loss) [U]: measure yours (the following error after a reversal)"))
+    backlash_mm: float = Field(0.0, ge=0, le=1, description=(
+        "rod play; the reference leads by half of it (0: the encoder is the motor's, so the "
+        "bench's own figures cannot see it)"))
+    switch_speed_mm_s: float = Field(1.0, gt=0, le=50, description=(
+        "the direction of travel switches linearly over this speed"))
 
 
 class RecordingConfig(_Model):
@@ -283,6 +316,30 @@ class LimitsConfig(_Model):
                                             "accepts for a motion without a regular period: irregular seas, profiles")
 
 
+class IterationConfig(_Model):
+    """Identification and drive iteration (``bench identify``, ``bench play --iterate N``,
+    ``controllers/drive_iteration.py``)."""
+
+    gain: float = Field(0.8, gt=0, le=1, description="g of the drive update, 0 < g <= 1")
+    regularisation: float = Field(0.01, gt=0, le=1, description=(
+        "epsilon of the inverse H* / (|H|^2 + epsilon max|H|^2): caps the inverse at "
+        "1 / (2 sqrt(epsilon) max|H|)"))
+    band_share: float = Field(0.001, gt=0, lt=1, description=(
+        "a drive is corrected where the target's PSD is at least this share of its peak"))
+    min_coherence: float = Field(0.5, ge=0, lt=1, description=(
+        "frequencies where the measured FRF's coherence is below this are not corrected"))
+    identify_amplitude_pct: float = Field(5.0, gt=0, le=25, description=(
+        "peak of each DOF's broadband identification motion, % of the Table 6 displacement "
+        "envelope"))
+    identify_duration_s: float = Field(120.0, ge=30, le=3600, description=(
+        "identification motion's length, tapers included"))
+    identify_f_min_hz: float = Field(0.05, gt=0, description="identification band, lower edge")
+    identify_f_max_hz: float | None = Field(None, gt=0, description=(
+        "identification band, upper edge (default: the band the loop follows, "
+        "[loop] follow_band_fraction x rate_hz)"))
+    identify_seed: int = Field(0, ge=0, lt=2 ** 32)
+
+
 class OperatorConfig(_Model):
     """One named operator of the dashboard: a role and the sha256 of their token."""
 
@@ -308,9 +365,12 @@ class BenchConfig(_Model):
     devices: list[DeviceConfig]
     platform: PlatformConfig = Field(default_factory=PlatformConfig)
     loop: LoopConfig = Field(default_factory=LoopConfig)
+    apc: ApcConfig = Field(default_factory=ApcConfig)
+    compensation: CompensationConfig = Field(default_factory=CompensationConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
+    iteration: IterationConfig = Field(default_factory=IterationConfig)
     security: SecurityConfig = Field(default_factory=SecurityConfig)
     operator: str = "operator"
 

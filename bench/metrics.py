@@ -14,6 +14,8 @@ transfer function (H1 = P_cm / P_cc) over the band where the command has its ene
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy import signal
 
@@ -95,6 +97,38 @@ def leg_metrics(t: np.ndarray, target_mm: np.ndarray, meas_mm: np.ndarray, names
     return out
 
 
+#: a leg is "at a reversal" while its target speed is under this share of its peak speed
+REVERSAL_SPEED_SHARE = 0.2
+
+
+def reversal_metrics(t: np.ndarray, target_mm: np.ndarray, meas_mm: np.ndarray,
+                     names: list[str], t_from: float, t_to: float) -> dict:
+    """Following error near each leg's velocity reversals, where friction and backlash show
+    (the paper's "sudden change of velocity" at the top and bottom of the stroke): per leg the
+    peak |target − measured| (mm) over the samples in [t_from, t_to] whose target speed is
+    under ``REVERSAL_SPEED_SHARE`` of its peak there, and the RMS there and mid-stroke (speed
+    above 1 − that share), as tests/test_plant.py reads them; ``worst_peak_mm`` over the legs."""
+    m = (t >= t_from) & (t <= t_to)
+    out: dict = {"legs": {}, "worst_peak_mm": None}
+    if m.sum() < 3:
+        return out
+    tt = t[m]
+    for i, name in enumerate(names):
+        target = target_mm[m, i]
+        err = np.abs(target - meas_mm[m, i])
+        speed = np.abs(np.gradient(target, tt))
+        near = speed < REVERSAL_SPEED_SHARE * speed.max()
+        mid = speed > (1 - REVERSAL_SPEED_SHARE) * speed.max()
+        out["legs"][name] = {
+            "peak_at_reversals_mm": float(err[near].max()) if near.any() else None,
+            "rms_at_reversals_mm": float(np.sqrt(np.mean(err[near] ** 2))) if near.any() else None,
+            "rms_mid_stroke_mm": float(np.sqrt(np.mean(err[mid] ** 2))) if mid.any() else None}
+    peaks = [v["peak_at_reversals_mm"] for v in out["legs"].values()
+             if v["peak_at_reversals_mm"] is not None]
+    out["worst_peak_mm"] = max(peaks) if peaks else None
+    return out
+
+
 def attitude_agreement(t_imu: np.ndarray, pitch_imu_deg: np.ndarray, t_cmd: np.ndarray,
                        pitch_cmd_deg: np.ndarray, t_from: float, t_to: float) -> dict:
     """How the attitude sensor's pitch agrees with the commanded pitch at the same instants."""
@@ -159,14 +193,9 @@ def _dof_fidelity(c: np.ndarray, m: np.ndarray, fs: float, unit: str) -> dict:
     out.update(hs_cmd=4 * sd_c, hs_meas=4 * float(np.std(m)))
     if out["hs_cmd"] < STILL_HS:
         return {**out, "why": "not commanded"}
-    nseg = segment_samples(len(c))
-    welch = dict(fs=fs, window="hann", nperseg=nseg, noverlap=nseg // 2)
-    f, p_cc = signal.welch(c, **welch)
-    _, p_mm = signal.welch(m, **welch)
-    _, p_cm = signal.csd(c, m, **welch)
-    _, coh = signal.coherence(c, m, **welch)
-    band = p_cc >= BAND_SHARE_OF_PEAK * p_cc.max()
-    h = p_cm[band] / p_cc[band]
+    sp = spectra(c, m, fs)
+    f, p_cc, p_mm, coh, band, nseg = sp.f, sp.p_cc, sp.p_mm, sp.coh, sp.band, sp.nseg
+    h = sp.h[band]
     out.update(
         hs_error_pct=100 * (out["hs_meas"] - out["hs_cmd"]) / out["hs_cmd"],
         tp_cmd_s=_peak_period(f, p_cc), tp_meas_s=_peak_period(f, p_mm),
@@ -179,6 +208,51 @@ def _dof_fidelity(c: np.ndarray, m: np.ndarray, fs: float, unit: str) -> dict:
         phase_deg=float(np.degrees(np.mean(np.unwrap(np.angle(h))))),
         segment_samples=nseg)
     return out
+
+
+class Spectra(NamedTuple):
+    """Welch estimates of a commanded/measured pair: frequency (Hz), the PSDs, the H1
+    transfer function P_cm/P_cc, the coherence, the band mask (the command's PSD at least
+    ``BAND_SHARE_OF_PEAK`` of its peak) and the segment length used."""
+    f: np.ndarray
+    p_cc: np.ndarray
+    p_mm: np.ndarray
+    h: np.ndarray
+    coh: np.ndarray
+    band: np.ndarray
+    nseg: int
+
+
+def spectra(c: np.ndarray, m: np.ndarray, fs: float) -> Spectra:
+    """The fidelity figures' spectral estimates (Hann segments of ``segment_samples``, 50 %
+    overlap) of command ``c`` and measurement ``m`` sampled uniformly at ``fs``."""
+    nseg = segment_samples(len(c))
+    welch = dict(fs=fs, window="hann", nperseg=nseg, noverlap=nseg // 2)
+    f, p_cc = signal.welch(c, **welch)
+    _, p_mm = signal.welch(m, **welch)
+    _, p_cm = signal.csd(c, m, **welch)
+    _, coh = signal.coherence(c, m, **welch)
+    band = p_cc >= BAND_SHARE_OF_PEAK * p_cc.max()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = p_cm / p_cc
+    return Spectra(f, p_cc, p_mm, h, coh, band, nseg)
+
+
+def stroke_phase_profile(target: np.ndarray, error: np.ndarray, bins: int = 36
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Following error against the phase of a leg's stroke: (bin centres in degrees, mean
+    |error|, max |error|) per bin. The phase is that of the analytic signal of the detrended
+    target (Hilbert): 0° the top of the stroke, 180° the bottom, where the leg reverses."""
+    phase = np.degrees(np.angle(signal.hilbert(target - np.mean(target)))) % 360.0
+    idx = np.minimum((phase / (360.0 / bins)).astype(int), bins - 1)
+    mag = np.abs(error)
+    counts = np.bincount(idx, minlength=bins)
+    mean = np.bincount(idx, mag, minlength=bins) / np.maximum(counts, 1)
+    peak = np.zeros(bins)
+    np.maximum.at(peak, idx, mag)
+    mean[counts == 0] = np.nan
+    peak[counts == 0] = np.nan
+    return (np.arange(bins) + 0.5) * (360.0 / bins), mean, peak
 
 
 def _peak_period(f: np.ndarray, psd: np.ndarray) -> float | None:

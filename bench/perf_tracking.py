@@ -1,8 +1,13 @@
 """Tracking, virtual-time and loop benchmarks of the motion stack.
 
-    bench perf tracking [--cycles 6] [--states slight,moderate,rough] [--json]
-        fuzzy-PID + feedforward vs PID + feedforward on each Table 7 sea state, simulated
-        bench, wire timing on, virtual time; side by side with their ratio.
+    bench perf tracking [--cycles 6] [--states slight,moderate,rough] [--irregular
+            0.04,4,3.3,7] [--irregular-duration 120] [--json]
+        per Table 7 sea state and one model-scale irregular sea, on the configured plant
+        (dynamic by default), simulated bench, wire timing on, virtual time, the columns
+        pid_ff (PID + feedforward), fuzzy_ff (fuzzy self-tuning PID + feedforward) and
+        fuzzy_ff_comp (fuzzy + feedforward + reversal compensation + APC on periodic motions),
+        side by side; and pid_ff_ideal, PID + feedforward on the ideal plant, for how much the
+        plant counts.
     bench perf sim [--duration 60] [--compare-pty] [--json]
         the three Table 7 sea states through the full stack on the in-process link: virtual
         seconds per wall second, on the ideal and the dynamic plant ([sim] plant) one after
@@ -22,11 +27,14 @@ import json
 import time
 from typing import Any
 
+import numpy as np
+
 from drivers import clock
 
-from .config import load_config
+from .config import BenchConfig, load_config
 from .loopstats import LOOP_TARGET_P99_ERROR_MS, HostProbe, host_floor_note
-from .motionspec import plan_motion
+from .metrics import reversal_metrics
+from .motionspec import parse_jonswap, plan_motion
 from .session import bench_session, enable_and_park, play, simulated_on_ptys
 
 STATES = ("slight", "moderate", "rough")
@@ -72,19 +80,84 @@ def meets(s: dict[str, Any]) -> bool:
 
 
 async def _play_states(cfg, states, controller: str, spec_extra: dict, sim: bool = True,
-                       pty_cfg=None) -> dict[str, dict]:
+                       pty_cfg=None, specs: dict[str, dict] | None = None) -> dict[str, dict]:
+    """Play each preset of ``states`` (with ``spec_extra``), then each of ``specs`` (name ->
+    motion spec), on one bench session; each play's ``summarise`` with its reversal figures,
+    fidelity and APC's corrections, and its virtual and wall time."""
     out = {}
+    plays = [(name, {"preset": name, **spec_extra}) for name in states]
+    plays += list((specs or {}).items())
     async with bench_session(pty_cfg or cfg, sim=sim and pty_cfg is None,
                              controller=controller) as rt:
         await enable_and_park(rt, who="perf")
-        for name in states:
-            planned = plan_motion({"preset": name, **spec_extra}, default_taper_s=cfg.loop.taper_s)
+        for name, spec in plays:
+            planned = plan_motion(spec, default_taper_s=cfg.loop.taper_s)
             loop = asyncio.get_running_loop()
             w0, t0 = time.perf_counter(), loop.time()
             result = await play(rt, planned, who="perf")
-            s = summarise(result)
+            s = summarise(result) if result["dof"] else {"state": result["state"],
+                                                          "fault": result.get("fault")}
             s["virtual_s"], s["wall_s"] = loop.time() - t0, time.perf_counter() - w0
+            if result["dof"]:
+                h = rt.history
+                rev = reversal_metrics(np.asarray(h.t_s) - rt.motion_t0,
+                                       np.asarray(h.leg_target_mm), np.asarray(h.leg_meas_mm),
+                                       rt.leg_names, planned.taper_s,
+                                       planned.duration_s - planned.taper_s)
+                s["reversal_peak_following_error_mm"] = rev["worst_peak_mm"]
+                s["fidelity"] = {d: result["fidelity"].get(d, {}) for d in ("heave", "pitch")}
+                s["apc"] = _plain(rt.apc.summary()) if rt.apc is not None else None
             out[name] = s
+    return out
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars inside ``x`` as Python floats (strict JSON)."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_plain(v) for v in x]
+    return float(x) if isinstance(x, np.floating) else x
+
+
+#: the columns of ``bench perf tracking``: (controller, [compensation] and [apc] enabled, plant)
+COLUMNS = {"pid_ff": ("pid", False, None), "fuzzy_ff": ("fuzzy", False, None),
+           "fuzzy_ff_comp": ("fuzzy", True, None), "pid_ff_ideal": ("pid", False, "ideal")}
+IRREGULAR = "0.04,4,3.3,7"
+
+
+def column_config(cfg: BenchConfig, compensated: bool, plant: str | None) -> BenchConfig:
+    """``cfg`` with reversal compensation and APC on or off, on ``plant`` (None: as is)."""
+    update: dict[str, Any] = {
+        "compensation": cfg.compensation.model_copy(update={"enabled": compensated}),
+        "apc": cfg.apc.model_copy(update={"enabled": compensated})}
+    if plant:
+        update["sim"] = cfg.sim.model_copy(update={"plant": plant})
+    return cfg.model_copy(update=update)
+
+
+def column_figures(s: dict[str, Any], irregular: bool) -> dict[str, Any]:
+    """The figures of one cell of the table: amplitude error % and phase lag ° (heave and
+    pitch; for an irregular sea its fidelity instead: hs_error_pct, rms_error_pct,
+    coherence), the worst leg's RMS following error % of amplitude, the peak following error
+    at the reversals (mm)."""
+    if "heave_amplitude_error_pct" not in s:
+        return {"state": s["state"], "fault": s.get("fault")}
+    out: dict[str, Any] = {"state": s["state"]}
+    if irregular:
+        for dof in ("heave", "pitch"):
+            f = s["fidelity"][dof]
+            for k in ("hs_error_pct", "rms_error_pct", "coherence"):
+                out[f"{dof}_{k}"] = f.get(k)
+    else:
+        for k in ("heave_amplitude_error_pct", "heave_phase_lag_deg",
+                  "pitch_amplitude_error_pct", "pitch_phase_lag_deg"):
+            out[k] = s[k]
+    out["worst_leg_rms_following_error_pct"] = s["worst_leg_rms_following_error_pct"]
+    out["reversal_peak_following_error_mm"] = s["reversal_peak_following_error_mm"]
+    if s.get("apc"):
+        out["apc"] = {d: {k: v[k] for k in ("amplitude_pct", "phase_deg", "updates")}
+                      for d, v in s["apc"]["dofs"].items()}
     return out
 
 
@@ -97,30 +170,73 @@ def main_tracking(argv: list[str]) -> int:
     p.add_argument("--config")
     p.add_argument("--states", default=",".join(STATES))
     p.add_argument("--cycles", type=float, default=6.0, help="cycles of the slowest DOF")
+    p.add_argument("--irregular", default=IRREGULAR, metavar="HS_M,TP_S,GAMMA,SEED",
+                   help="a model-scale JONSWAP ('' for none)")
+    p.add_argument("--irregular-duration", type=float, default=120.0, metavar="S")
+    p.add_argument("--columns", default=",".join(COLUMNS))
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     cfg = load_config(args.config)
-    states = args.states.split(",")
+    states = [s for s in args.states.split(",") if s]
     extra = {"cycles": args.cycles}
-    res = {c: clock.run(_play_states(cfg, states, c, extra), virtual=True) for c in ("fuzzy", "pid")}
+    specs = ({"irregular": {"irregular": parse_jonswap(args.irregular),
+                            "duration_s": args.irregular_duration}} if args.irregular else {})
+    raw = {}
+    for col in args.columns.split(","):
+        controller, compensated, plant = COLUMNS[col]
+        raw[col] = clock.run(_play_states(column_config(cfg, compensated, plant), states,
+                                          controller, extra, specs=specs), virtual=True)
+    motions = states + list(specs)
+    table = {m: {col: column_figures(raw[col][m], m in specs) for col in raw} for m in motions}
+    out = {"plant": cfg.sim.plant, "cycles": args.cycles, "irregular": args.irregular,
+           "irregular_duration_s": args.irregular_duration, "table": table,
+           "meets_1pct_1deg": {m: _within(table[m].get("fuzzy_ff_comp", {})) for m in states},
+           "runs": raw}
     if args.json:
-        print(json.dumps(res))
+        print(json.dumps(out))
         return 0
-    keys = ("heave_amplitude_error_pct", "heave_phase_lag_deg", "pitch_amplitude_error_pct",
-            "pitch_phase_lag_deg", "worst_leg_rms_following_error_pct", "pitch_imu_max_error_deg")
-    print("tracking on the simulated bench (wire timing on, virtual time), "
-          f"{args.cycles:g} cycles after the taper-in; targets: amplitude <= 2 %, lag <= 2 deg, "
-          "leg RMS <= 2 % of amplitude, IMU pitch <= 0.1 deg")
-    for name in states:
-        f, q = res["fuzzy"][name], res["pid"][name]
-        print(f"\n{name}: fuzzy-PID+FF {'meets' if meets(f) else 'MISSES'} the targets, "
-              f"PID+FF {'meets' if meets(q) else 'MISSES'} them")
-        print(f"  {'figure':36} {'fuzzy+FF':>10} {'PID+FF':>10} {'fuzzy/PID':>10}")
-        for k in keys:
-            a, b = f[k], q[k]
-            ratio = abs(a) / abs(b) if a is not None and b not in (None, 0) else None
-            print(f"  {k:36} {_fmt(a, 4):>10} {_fmt(b, 4):>10} {_fmt(ratio, 2):>10}")
+    print(f"tracking on the simulated bench, plant {cfg.sim.plant!r} (pid_ff_ideal: the ideal "
+          f"plant), wire timing on, virtual time; presets {args.cycles:g} cycles after the "
+          f"taper-in" + (f", irregular JONSWAP {args.irregular} (model scale) for "
+                         f"{args.irregular_duration:g} s" if args.irregular else ""))
+    print(markdown_table(table, list(raw)))
+    for m, ok in out["meets_1pct_1deg"].items():
+        print(f"{m}: fuzzy_ff_comp {'within' if ok else 'NOT within'} 1 % amplitude and 1 deg")
     return 0
+
+
+def _within(f: dict[str, Any]) -> bool:
+    keys = ("heave_amplitude_error_pct", "pitch_amplitude_error_pct")
+    lags = ("heave_phase_lag_deg", "pitch_phase_lag_deg")
+    return (f.get("state") == "parked" and all(abs(f[k]) <= 1.0 for k in keys)
+            and all(abs(f[k]) <= 1.0 for k in lags))
+
+
+def markdown_table(table: dict[str, dict[str, dict]], columns: list[str]) -> str:
+    """The tracking table as markdown: one row per (motion, figure), one column per column."""
+    rows = [("amplitude error heave / pitch (%)", "heave_amplitude_error_pct",
+             "pitch_amplitude_error_pct", 3),
+            ("phase lag heave / pitch (°)", "heave_phase_lag_deg", "pitch_phase_lag_deg", 3),
+            ("Hs error heave / pitch (%)", "heave_hs_error_pct", "pitch_hs_error_pct", 2),
+            ("RMS error heave / pitch (% of σ)", "heave_rms_error_pct", "pitch_rms_error_pct", 2),
+            ("coherence heave / pitch", "heave_coherence", "pitch_coherence", 3),
+            ("worst-leg RMS following error (% of amplitude)",
+             "worst_leg_rms_following_error_pct", None, 3),
+            ("peak following error at reversals (mm)", "reversal_peak_following_error_mm",
+             None, 3)]
+    lines = ["| motion | figure | " + " | ".join(f"`{c}`" for c in columns) + " |",
+             "|---|---|" + "---:|" * len(columns)]
+    for motion, cells in table.items():
+        for label, k1, k2, digits in rows:
+            if all(k1 not in cells[c] for c in columns):
+                continue
+            vals = []
+            for c in columns:
+                f = cells[c]
+                v = _fmt(f.get(k1), digits) + ("" if k2 is None else f" / {_fmt(f.get(k2), digits)}")
+                vals.append(v if f.get("state") == "parked" else f"{f.get('state')}")
+            lines.append(f"| {motion} | {label} | " + " | ".join(vals) + " |")
+    return "\n".join(lines)
 
 
 def main_sim(argv: list[str]) -> int:

@@ -11,7 +11,14 @@ metric that could not be computed is null, with a ``why`` beside it.
     bench play moderate --sim --fast --json
     bench play --profile deck.csv --duration 60
     bench play --jonswap 2.5,8,3.3,7 --prototype --sim --fast
+    bench play --jonswap 0.04,4,3.3,7 --duration 200 --sim --fast --iterate 2
+    bench play --drive RUN_ID --sim --fast
     bench check rough --duration 120
+
+``--iterate N`` (drive iteration, ``bench/identify.py``) plays N passes and then the corrected
+drive as the run; every pass is pre-flighted and recorded, and the figures of each are judged
+against the target motion, not the drive. ``--drive RUN_ID`` plays the drive stored with an
+iterated run against that run's target.
     bench check campaigns/table7.toml
 """
 from __future__ import annotations
@@ -72,12 +79,14 @@ def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
     return parse_spec(data)
 
 
-def plan_from_args(args: argparse.Namespace, cfg) -> tuple[PlannedMotion, object]:
-    """(planned motion, pre-flight report) for the motion the arguments name, within the
-    configuration's ``[limits]``."""
+def plan_from_args(args: argparse.Namespace, cfg, spec: MotionSpec | None = None
+                   ) -> tuple[PlannedMotion, object]:
+    """(planned motion, pre-flight report) for the motion the arguments name (or ``spec``),
+    within the configuration's ``[limits]``."""
     try:
-        planned = plan_motion(spec_from_args(args, cfg), default_taper_s=cfg.loop.taper_s,
-                              limits=cfg.limits, profile_source=args.profile or "")
+        planned = plan_motion(spec or spec_from_args(args, cfg),
+                              default_taper_s=cfg.loop.taper_s,
+                              limits=cfg.limits, profile_source=getattr(args, "profile", "") or "")
     except MotionError as err:
         raise ConfigError(str(err)) from None
     return planned, preflight(planned, cfg.platform, cfg.limits, loop=cfg.loop)
@@ -85,6 +94,11 @@ def plan_from_args(args: argparse.Namespace, cfg) -> tuple[PlannedMotion, object
 
 class NotRecorded(Exception):
     """The run could not be created: the motion is refused."""
+
+
+class IterationRefused(Exception):
+    """A drive iteration cannot go on (a pass's drive fails pre-flight, a stored drive does
+    not fit the motion): nothing more moves."""
 
 
 def main_play(argv: list[str]) -> int:
@@ -97,9 +111,20 @@ def main_play(argv: list[str]) -> int:
     p.add_argument("--runs-dir", help="where the run is recorded (default: [recording] directory)")
     p.add_argument("--reset", action="store_true",
                    help="clear drive alarms found at connect (AL020 after a crash) first")
+    p.add_argument("--iterate", type=int, default=0, metavar="N",
+                   help="drive iteration: N corrected passes before the recorded run")
+    p.add_argument("--frf", metavar="RUN_ID", help="the FRF of a `bench identify` run "
+                   "(default with --iterate: identify first, in this session)")
+    p.add_argument("--drive", metavar="RUN_ID", help="play the drive stored with an iterated "
+                   "run, judged against that run's target (no motion arguments)")
     args = p.parse_args(argv)
     cfg = load_config(args.config)
-    planned, report = plan_from_args(args, cfg)
+    iterated = bool(args.iterate or args.drive or args.frf)
+    spec, stored = (None, None)
+    if iterated:
+        from .identify import iteration_inputs
+        spec, stored = iteration_inputs(args, cfg)
+    planned, report = plan_from_args(args, cfg, spec)
     if not report.accepted:
         print(f"bench play: pre-flight {report.message}; nothing was moved", file=sys.stderr)
         return 3
@@ -116,6 +141,10 @@ def main_play(argv: list[str]) -> int:
             for line in await reset_at_start(rt, args.reset, who="cli"):
                 print(f"bench play: {line}", file=sys.stderr)
             await enable_and_park(rt, who="cli")
+            if iterated:
+                from .identify import iterate_and_play
+                return await iterate_and_play(rt, planned, spec, runs_dir, passes=args.iterate,
+                                              stored=stored)
             return await play_recorded(rt, planned, runs_dir, cfg.operator)
 
     try:
@@ -126,6 +155,9 @@ def main_play(argv: list[str]) -> int:
     except NotRecorded as err:
         print(f"bench play: {err}; nothing was moved", file=sys.stderr)
         return 4
+    except IterationRefused as err:
+        print(f"bench play: {err}; nothing more was moved", file=sys.stderr)
+        return 3
     shown = explain_nulls(json_clean(result))
     print(json.dumps(shown, allow_nan=False) if args.json else format_result(shown))
     if result.get("recording_error"):
@@ -134,20 +166,28 @@ def main_play(argv: list[str]) -> int:
     return 0 if result["state"] == "parked" else 4
 
 
-async def play_recorded(rt, planned: PlannedMotion, runs_dir: str, operator: str) -> dict:
+async def play_recorded(rt, planned: PlannedMotion, runs_dir: str, operator: str, *,
+                        reference=None, extra: dict | None = None, on_open=None) -> dict:
     """Open a recording in ``runs_dir`` (parked), play ``planned`` and close the recording:
     ``completed`` with the metrics, ``fault`` when the bench did not end parked or the session
     failed, ``stopped`` when interrupted. Returns ``play``'s result with ``run_id`` (and
     ``recording_error`` when the record could not be finalised). Raises NotRecorded, naming
-    the directory, before anything moves when the run cannot be created."""
+    the directory, before anything moves when the run cannot be created.
+
+    ``reference``: the target a drive aims at (recorded and judged as the commanded pose,
+    see ``RunRecording``); ``extra``: manifest entries; ``on_open(run_dir)``: called once the
+    run exists, before anything moves (to store files with it)."""
     try:
-        rec = await RunRecording.start_async(rt, planned, directory=runs_dir, operator=operator)
+        rec = await RunRecording.start_async(rt, planned, directory=runs_dir, operator=operator,
+                                             extra=extra, reference=reference)
     except RecordingError as err:
         where = "" if str(runs_dir) in str(err) else f" in {runs_dir}"
         raise NotRecorded(f"the run cannot be recorded{where}: {err}") from None
     rec.command("cli", "start")
     try:
-        result = await play(rt, planned, who="cli", run_dir=rec.path)
+        if on_open is not None:
+            on_open(rec.path)
+        result = await play(rt, planned, who="cli", run_dir=rec.path, reference=reference)
     except (asyncio.CancelledError, KeyboardInterrupt):
         rec.finish("stopped")
         raise
@@ -214,10 +254,37 @@ def format_result(result: dict) -> str:
         if a["samples"]:
             lines.append(f"attitude pitch vs command: max {a['pitch_max_abs_error_deg']:.4f} deg, "
                          f"rms {a['pitch_rms_error_deg']:.4f} deg ({a['samples']} samples)")
+    lines += _iteration_lines(result)
     lp = result["loop"]
     lines.append(f"loop: {lp['rate_hz']:g} Hz, period p99 {lp['period_p99_ms']:.2f} ms, "
                  f"period error p99 {lp['period_error_p99_ms']:.3f} ms, overruns {lp['overruns']}")
     return "\n".join(lines)
+
+
+def _iteration_lines(result: dict) -> list[str]:
+    """The text of an iterated play: each pass's figures against the target, then the run's."""
+    if "iterations" not in result:
+        return []
+    lines = []
+    if result.get("identify"):
+        lines.append(f"identify: run {result['identify']['run_id']} "
+                     f"({result['identify']['state']})")
+
+    def figures(fid: dict) -> str:
+        return "; ".join(f"{dof} hs err {m['hs_error_pct']:+.3f} %, coherence "
+                         f"{m['coherence']:.5f}, rms err {m['rms_error_pct']:.3f} %"
+                         for dof, m in fid.items() if m.get("hs_error_pct") is not None)
+    for p in result["iterations"]:
+        lines.append(f"pass {p['pass']} (run {p['run_id']}, {p['state']}): "
+                     f"{figures(p['fidelity'])}")
+    if result.get("iteration_stopped"):
+        lines.append(f"iteration stopped: {result['iteration_stopped']}")
+    else:
+        lines.append(f"final drive (run {result['run_id']}, against the target): "
+                     f"{figures(result.get('fidelity') or {})}")
+        if result.get("drive"):
+            lines.append(f"drive stored: {result['drive']['file']}")
+    return lines
 
 
 def main_check(argv: list[str]) -> int:

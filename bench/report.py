@@ -28,9 +28,12 @@ import numpy as np  # noqa: E402
 from scipy.interpolate import CubicSpline  # noqa: E402
 
 from controllers.constants import PAPER_DEFORMATION_MM, PAPER_STRESS_MPA  # noqa: E402
+from controllers.seastate import DOFS, UNITS  # noqa: E402
 from sim.arm_calibration import load_validation  # noqa: E402
 
 from .dhdas import imported_stress_channels  # noqa: E402
+from .metrics import (BAND_SHARE_OF_PEAK, STILL_HS, spectra, stroke_phase_profile,  # noqa: E402
+                      uniform_window)
 from .run_record import METRICS_FILE, measure_run  # noqa: E402
 from .runread import RecordingError, RunReader  # noqa: E402
 from .strain import laser_lag_s, load_geometry, load_material, rigid_lifting_end_mm  # noqa: E402
@@ -175,7 +178,96 @@ def figure_spectra(a: dict, t0: float, duration_s: float) -> str:
     return _png(fig)
 
 
+def _steady(sea: dict, t0: float, dur: float) -> tuple[float, float]:
+    """The steady window (after the taper in, before the taper out), loop time."""
+    taper = float(sea.get("taper_s") or 0.0)
+    if dur <= 2 * taper:
+        return t0, t0 + dur
+    return t0 + taper, t0 + dur - taper
+
+
+def figure_reversals(a: dict, window: tuple[float, float], legs: list[str]) -> str | None:
+    """Each leg's following error against the phase of its stroke over the steady window:
+    the paper's "relatively large displacement change at the highest point and the lowest
+    point" shows as peaks at 0° (top) and 180° (bottom), where the leg reverses."""
+    keep = (a["t_s"] >= window[0]) & (a["t_s"] <= window[1])
+    if keep.sum() < 32:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharex=True)
+    for k, leg in enumerate(legs):
+        target = a[f"{leg}_target_mm"][keep]
+        error = a[f"{leg}_following_error_mm"][keep]
+        ok = np.isfinite(target) & np.isfinite(error)
+        if ok.sum() < 32 or np.ptp(target[ok]) == 0:
+            continue
+        centres, mean, peak = stroke_phase_profile(target[ok], error[ok])
+        axes[0].plot(centres, mean, lw=1.0, color=f"C{k}", label=leg)
+        axes[1].plot(centres, peak, lw=1.0, color=f"C{k}", label=leg)
+    for ax, what in ((axes[0], "mean"), (axes[1], "max")):
+        for x, name in ((0, "top"), (180, "bottom"), (360, "top")):
+            ax.axvline(x, color="#999", lw=0.8, ls="--")
+            ax.text(x, 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
+                    va="bottom", fontsize=7, color="#666")
+        ax.set_xlim(0, 360)
+        ax.set_xticks(range(0, 361, 45))
+        ax.set_xlabel("phase of the leg's stroke (°)")
+        ax.set_ylabel(f"{what} |following error| (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3)
+    fig.suptitle("Following error vs phase of the stroke (steady window): peaks at the reversals")
+    return _png(fig)
+
+
+def figure_fidelity(a: dict, window: tuple[float, float], rate_hz: float) -> str | None:
+    """Welch PSDs of commanded vs measured motion per commanded DOF, and the transfer
+    function (H1: gain and phase) over the band where the command has its energy: what the
+    fidelity figures (hs, Tp, coherence, gain, phase) are computed from."""
+    shown = []
+    for dof, unit in zip(DOFS, UNITS):
+        c, m = a.get(f"{dof}_cmd_{unit}"), a.get(f"{dof}_meas_{unit}")
+        if c is None or m is None:
+            continue
+        both = uniform_window(a["t_s"], np.column_stack([c, m]), *window, rate_hz)
+        if len(both) < 32 or not np.all(np.isfinite(both)) or 4 * np.std(both[:, 0]) < STILL_HS:
+            continue
+        shown.append((dof, unit, spectra(both[:, 0], both[:, 1], rate_hz)))
+    if not shown:
+        return None
+    fig, axes = plt.subplots(3, len(shown), figsize=(5.5 * len(shown), 7.5), squeeze=False,
+                             sharex="col")
+    for col, (dof, unit, sp) in enumerate(shown):
+        psd, gain, phase = axes[:, col]
+        psd.semilogy(sp.f, np.maximum(sp.p_cc, 1e-12), lw=2.2, color="#bbb", label="commanded")
+        psd.semilogy(sp.f, np.maximum(sp.p_mm, 1e-12), lw=0.9, color="C0", label="measured")
+        psd.set_ylabel(f"{dof} PSD ({unit}²/Hz)")
+        psd.legend(fontsize=7)
+        band = sp.band
+        lo, hi = sp.f[band].min(), sp.f[band].max()
+        gain.plot(sp.f[band], np.abs(sp.h[band]), "o-", ms=2.5, lw=0.9, color="C2")
+        gain.axhline(1.0, color="#999", lw=0.8, ls="--")
+        gain.set_ylabel("gain |H1|")
+        phase.plot(sp.f[band], np.degrees(np.unwrap(np.angle(sp.h[band]))), "o-", ms=2.5,
+                   lw=0.9, color="C3")
+        phase.axhline(0.0, color="#999", lw=0.8, ls="--")
+        phase.set_ylabel("phase (°, negative: lags)")
+        phase.set_xlabel("frequency (Hz)")
+        for ax in (psd, gain, phase):
+            ax.axvspan(lo, hi, color="C2", alpha=0.06)
+            ax.grid(alpha=0.3)
+            ax.set_xlim(0, min(rate_hz / 2, max(3 * hi, 0.5)))
+        psd.set_title(f"{dof}: band {lo:.3f}-{hi:.3f} Hz (command PSD ≥ "
+                      f"{BAND_SHARE_OF_PEAK:.0%} of peak)", fontsize=9)
+    fig.suptitle("Fidelity: PSD overlays and transfer function (steady window, Welch/Hann)")
+    return _png(fig)
+
+
 # -- run report -----------------------------------------------------------------------------
+def _rate_hz(t_s: np.ndarray) -> float:
+    """The recorded rate (the loop's): 1 / the median sample interval."""
+    dt = np.diff(t_s[np.isfinite(t_s)])
+    return float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 10.0
+
+
 def preset_of(manifest: dict) -> str | None:
     """The Table 7 preset a run played (``preset rough`` in its sea state), or None."""
     sea = manifest.get("sea_state") or {}
@@ -279,6 +371,13 @@ def run_sections(run_dir: Path, verdicts: dict | None = None, *, figures: bool =
             out.append(_img(figure_stress(a, t0, material), "stresses"))
         if dur:
             out.append(_img(figure_spectra(a, t0, dur), "spectra"))
+            window = _steady(sea, t0, dur)
+            legs = sorted({c.split("_")[0] for c in a if c.endswith("_following_error_mm")
+                           and not c.endswith("_drive_following_error_mm")})
+            for uri, alt in ((figure_reversals(a, window, legs), "following error vs phase"),
+                             (figure_fidelity(a, window, _rate_hz(a["t_s"])), "fidelity")):
+                if uri:
+                    out.append(_img(uri, alt))
     out.append("<h3>Tracking</h3>" + tracking_table(metrics))
     if meas:
         c_e = material.similitude.ratio("stress")

@@ -20,7 +20,9 @@ config/arm.toml and, in a campaign, its file), ``git_dirty``, and ``clock`` (``v
 Channels (``name_unit``; NaN until a device has answered):
 
 * pose: ``{surge,sway,heave}_{cmd,meas}_mm``, ``{roll,pitch,yaw}_{cmd,meas}_deg``, and
-  ``pose_t_s`` (loop time the legs were sampled: the pose's own instant);
+  ``pose_t_s`` (loop time the legs were sampled: the pose's own instant); a drive played to
+  reach a target (``reference``, drive iteration) records the target as ``*_cmd_*`` and what
+  the loop played as ``{dof}_drive_{unit}``, the last channels;
 * each leg ``L``: ``L_position_mm``, ``L_target_mm``, ``L_speed_cmd_mm_s``, ``L_speed_mm_s``,
   ``L_load_pct``, ``L_following_error_mm`` (target − position, the loop's),
   ``L_drive_following_error_mm`` (as the drive reports it);
@@ -80,8 +82,9 @@ def strain_channel_names(rt) -> list[str]:
     return list(names) if names else list((rt.sensors.get("strain").value or {}).keys())
 
 
-def channel_names(rt) -> list[str]:
-    """Every channel a recording of ``rt`` has, in row order."""
+def channel_names(rt, drive: bool = False) -> list[str]:
+    """Every channel a recording of ``rt`` has, in row order (``drive``: with the played
+    drive's pose channels, see ``RunRecording``'s ``reference``)."""
     ch = [f"{d}_{kind}_{u}" for kind in ("cmd", "meas") for d, u, _ in _POSE] + ["pose_t_s"]
     ch += [f"{_ident(leg)}_{q}" for leg in rt.leg_names for q in _LEG]
     ch.append("leg_read_failures_count")
@@ -97,6 +100,8 @@ def channel_names(rt) -> list[str]:
         ch.append("strain_t_s")
     if rt.devices.role("load") is not None:
         ch += ["load_position_mm", "load_target_mm", "load_speed_mm_s", "load_load_pct"]
+    if drive:
+        ch += [f"{d}_drive_{u}" for d, u, _ in _POSE]
     return ch
 
 
@@ -191,8 +196,9 @@ def controller_manifest(name: str) -> dict:
 class RunRecording:
     """One recorded run of a planned motion on a live runtime (see the module docstring)."""
 
-    def __init__(self, rt, recorder: Recorder, channels: list[str]):
+    def __init__(self, rt, recorder: Recorder, channels: list[str], reference=None):
         self.rt, self.recorder, self.channels = rt, recorder, channels
+        self._reference = reference
         self.run_id: str = recorder.run_id
         self.path: Path = recorder.path
         self._strains = strain_channel_names(rt)
@@ -208,16 +214,18 @@ class RunRecording:
     @classmethod
     def start(cls, rt, planned, *, directory: str, operator: str, config_text: str = "",
               campaign: str | None = None, step: str | None = None,
-              extra: dict | None = None) -> "RunRecording":
+              extra: dict | None = None, reference=None) -> "RunRecording":
         """Open ``directory/<run_id>`` and hook into ``rt``. ``planned``: the PlannedMotion to
         be played; ``config_text``: the bench TOML (default: read from ``rt.config.source``);
-        ``extra``: more manifest entries (JSON). Blocks for the directory, SQLite, fsync and
-        ``git rev-parse`` (about 0.1 s): call it while parked, or use ``start_async`` from the
-        loop. Raises RecordingError, also when ``directory`` cannot be written or has less free
+        ``extra``: more manifest entries (JSON); ``reference``: the target motion ``planned``
+        (a drive) aims at, recorded as the commanded pose (see the module docstring). Blocks
+        for the directory, SQLite, fsync and ``git rev-parse`` (about 0.1 s): call it while
+        parked, or use ``start_async`` from the loop. Raises RecordingError, also when ``directory`` cannot be written or has less free
         space than ``[recording] min_free_mb`` (nothing may run unrecorded)."""
         check_recordable(directory, rt.config.recording.min_free_mb)
         self = cls._open(rt, planned, directory=directory, operator=operator,
-                         config_text=config_text, campaign=campaign, step=step, extra=extra)
+                         config_text=config_text, campaign=campaign, step=step, extra=extra,
+                         reference=reference)
         self._hook()
         return self
 
@@ -235,7 +243,8 @@ class RunRecording:
     @classmethod
     def _open(cls, rt, planned, *, directory: str, operator: str, config_text: str = "",
               campaign: str | None = None, step: str | None = None,
-              extra: dict | None = None, clock_info: dict | None = None) -> "RunRecording":
+              extra: dict | None = None, clock_info: dict | None = None,
+              reference=None) -> "RunRecording":
         """``clock_info``: ``clock_manifest()`` taken on the loop's thread (this may run in a
         worker thread); taken here when None."""
         cfg = rt.config
@@ -251,10 +260,10 @@ class RunRecording:
             "operator": operator, "campaign": campaign, "step": step,
             "loop_rate_hz": rt.rate_hz, "simulated": bool(getattr(rt, "simbench", None)),
             **provenance, **(extra or {})}
-        channels = channel_names(rt)
+        channels = channel_names(rt, drive=reference is not None)
         rec = Recorder.open(directory, channels=channels, manifest=manifest,
                             flush_s=cfg.recording.flush_s)
-        self = cls(rt, rec, channels)
+        self = cls(rt, rec, channels, reference)
         self._motion = motion
         return self
 
@@ -279,7 +288,7 @@ class RunRecording:
                 return
         try:
             self._last_t_now = t_s
-            self._fill(rt)
+            self._fill(rt, t_s)
             self.recorder.record(t_s, self._row)
             self._last_t = t_s
             self._mark_unread(t_s, rt)
@@ -291,9 +300,9 @@ class RunRecording:
             if self._errors == 1:
                 log.error("run %s: sample not recorded: %s", self.run_id, err)
 
-    def _fill(self, rt) -> None:
+    def _fill(self, rt, t_s: float) -> None:
         row, k = self._row, 0
-        for pose in (rt.pose_cmd, rt.pose_meas):
+        for pose in (self._commanded(rt, t_s), rt.pose_meas):
             row[k:k + 6] = np.asarray(pose, float) * [s for _, _, s in _POSE]
             k += 6
         row[k] = float(np.mean(rt.t_sample))
@@ -310,6 +319,18 @@ class RunRecording:
         row[k] = np.count_nonzero(rt.misses)
         k += 1
         k = self._fill_sensors(rt, row, k)
+        if self._reference is not None:
+            row[k:k + 6] = np.asarray(rt.pose_cmd, float) * [s for _, _, s in _POSE]
+
+    def _commanded(self, rt, t_s: float) -> np.ndarray:
+        """The pose recorded as commanded: the loop's, or, with a ``reference``, the target's
+        at the sample's instant while the drive plays (a stopped or faulted motion's fade is
+        the loop's own: then the loop's)."""
+        if (self._reference is None or rt.motion is None or rt.stop_t0 is not None
+                or rt.safety.state.value not in ("running", "tapering_out")):
+            return rt.pose_cmd
+        tm = min(max(t_s - rt.motion_t0, 0.0), rt.motion_duration_s)
+        return self._reference.pose(tm)[0]
 
     def _check_recorder(self, rt) -> None:
         """Fault the bench (a controlled stop) once the recorder says it cannot write: an

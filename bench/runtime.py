@@ -24,7 +24,8 @@ from typing import Any, Callable
 import numpy as np
 
 from controllers import kinematics as kin
-from controllers.leg_control import LegController, make_controller
+from controllers.apc import HALVINGS, Apc, ApcSettings, Proposal
+from controllers.leg_control import LegController, ReversalCompensation, make_controller
 from controllers.preflight import Bandwidth, Envelope, check as preflight_check
 from controllers.seastate import DOFS
 from drivers import rtu
@@ -61,6 +62,9 @@ RESET_WAITS_COMMISSIONING_S = 5.0
 #: a re-commissioned leg reading further than this from its last trusted position lost its
 #: PUU origin (an incremental encoder re-zeroes at power-up)
 ORIGIN_TOLERANCE_MM = 2.0
+#: a leg's reading further than this from where its speed readings put it is a jump (mm,
+#: beyond the trapezoid's own error bound; see ``Runtime._jumped``)
+JUMP_TOLERANCE_MM = 5.0
 
 
 @dataclass
@@ -132,8 +136,17 @@ class Runtime:
         for i, b in enumerate(self.leg_bus):
             self._bus_legs.setdefault(b, []).append(i)
         self.controller_name = controller or config.loop.controller
-        self.controller = LegController(make_controller(self.controller_name, self.n),
-                                        speed_limit_m_s=config.platform.leg_speed_max_mm_s * 1e-3)
+        comp = config.compensation
+        self.controller = LegController(
+            make_controller(self.controller_name, self.n),
+            speed_limit_m_s=config.platform.leg_speed_max_mm_s * 1e-3,
+            compensation=ReversalCompensation(comp.reversal_mm * 1e-3, comp.backlash_mm * 1e-3,
+                                              comp.switch_speed_mm_s * 1e-3)
+            if comp.enabled else None)
+        #: amplitude/phase control of the running motion (``[apc]``; None: off, or the motion
+        #: is not periodic); its ``motion`` is what the legs are commanded, ``self.motion``
+        #: stays the target the metrics compare with
+        self.apc: Apc | None = None
         # the drive samples (or applies) a request when its last byte has arrived: one request
         # frame after the request went out (FC03 of 10 words: 8 B; FC10 P1-09: 13 B). Timed
         # from the request, not from the reply, because a host or a USB adapter's latency
@@ -141,6 +154,8 @@ class Runtime:
         self._read_lag_s = np.array([devices.links[b].line.frame_s(8) for b in self.leg_bus])
         self._write_lag_s = np.array([devices.links[b].line.frame_s(13) for b in self.leg_bus])
         self.t_sample = np.zeros(self.n)
+        #: each leg's measured speed at ``t_sample`` (mm/s; NaN: none), for ``_jumped``
+        self._speed_at_sample = np.full(self.n, np.nan)
         self.t_applied = np.zeros(self.n)
         self.latency = np.full(self.n, 0.5 / config.loop.rate_hz)
         self._t_last_cycle: float | None = None
@@ -244,6 +259,8 @@ class Runtime:
                                      bandwidth=Bandwidth.from_config(self.config.loop))
         report.raise_if_rejected()
         self.motion, self.motion_duration_s = motion, duration_s
+        self.apc = (Apc.for_motion(motion, ApcSettings.from_config(self.config.apc))
+                    if self.config.apc.enabled else None)
         self.motion_t0 = self.now() + self.period_s  # first commanded sample on the next cycle
         self.stop_t0 = None
         self.history = History(self.config.loop.history_window_s)
@@ -517,12 +534,26 @@ class Runtime:
         return ""
 
     def _jumped(self, i: int, fb: Any, t_sample: float) -> bool:
-        """Leg ``i``'s position moved faster than the cylinder can since its last reading
-        (a drive power-cycled re-zeroes its PUU count, or something hit the leg)."""
-        limit = SANITY_SPEED_FACTOR * self.config.platform.leg_speed_max_mm_s
+        """Leg ``i``'s position is not where its own speed readings put it since its last
+        reading (a drive power-cycled re-zeroes its PUU count, or something hit the leg).
+
+        The drive's speeds at both readings bound the travel between them: the trapezoid of
+        the two is off by at most half their difference times the interval, plus
+        ``JUMP_TOLERANCE_MM`` for the monitors' filtering. (A bound from the cylinder's top
+        speed alone lets a re-zeroed count within 75 mm of zero pass as motion as soon as one
+        cycle is late.) Without a speed reading, the top speed bounds it."""
         pos, last = fb.position_mm + self.position_offset_mm[i], self.pos_mm[i]
         dt = t_sample - self.t_sample[i]
-        return not np.isnan(last) and dt > 0 and abs(pos - last) > limit * dt
+        if np.isnan(last) or dt <= 0:
+            return False
+        limit = SANITY_SPEED_FACTOR * self.config.platform.leg_speed_max_mm_s
+        v_then, v_now = self._speed_at_sample[i], getattr(fb, "speed_mm_s", None)
+        if abs(pos - last) > limit * dt:
+            return True
+        if v_now is None or np.isnan(v_then):
+            return False
+        travel = 0.5 * (v_then + v_now) * dt
+        return abs(pos - last - travel) > JUMP_TOLERANCE_MM + 0.5 * abs(v_now - v_then) * dt
 
     async def _verify(self, i: int) -> None:
         """After a position jump: does the drive still hold this session's settings? If
@@ -583,6 +614,10 @@ class Runtime:
     async def _read_phase(self) -> None:
         async def read(i: int) -> None:
             leg = self.legs[i]
+            # None until this cycle's reading is accepted: a leg that did not answer, or whose
+            # reading is not trusted, has no speed or load this cycle (NaN in the record, the
+            # dashboard), not the last good one; its position stays the last trusted one
+            self.feedback[i] = None
             try:
                 fb = await leg.read_feedback()
             except DeviceError as err:
@@ -590,7 +625,11 @@ class Runtime:
                 self._missed(self.leg_names[i], self.misses[i], err)
                 return
             self.misses[i] = 0
-            if not leg.commissioned or i in self._suspect:  # its monitors may not be ours
+            # its monitors may not be ours; and while it is re-commissioned its count is not
+            # trusted until the origin check has run (a power-cycled drive counts from zero,
+            # and after the cycles it was skipped the jump check's window is seconds wide)
+            if (not leg.commissioned or i in self._suspect
+                    or self.leg_names[i] in self._commissioning):
                 return
             t_sample = leg.channel.stats.last_request_s + self._read_lag_s[i]
             why = self._implausible(i, fb, t_sample)
@@ -605,6 +644,7 @@ class Runtime:
             self.feedback[i] = fb
             self.pos_mm[i] = fb.position_mm + self.position_offset_mm[i]
             self.t_sample[i] = t_sample
+            self._speed_at_sample[i] = np.nan if fb.speed_mm_s is None else fb.speed_mm_s
         await self._per_bus(read)
 
     def _compute(self, t: float) -> None:
@@ -635,10 +675,12 @@ class Runtime:
         self._record(self._t_pose)
         self._t_last_cycle = t
 
-    def _motion_pose(self, t: np.ndarray) -> np.ndarray:
-        """Commanded pose at times ``t`` (loop time), with the stop taper applied."""
+    def _motion_pose(self, t: np.ndarray, motion=None) -> np.ndarray:
+        """Commanded pose at times ``t`` (loop time), with the stop taper applied; of the
+        target, or of ``motion`` (APC's drive)."""
         tm = np.atleast_1d(t) - self.motion_t0
-        pose = np.atleast_2d(self.motion.pose(np.clip(tm, 0.0, self.motion_duration_s)))
+        motion = self.motion if motion is None else motion
+        pose = np.atleast_2d(motion.pose(np.clip(tm, 0.0, self.motion_duration_s)))
         if self.stop_t0 is not None:
             u = np.clip((np.atleast_1d(t) - self.stop_t0) / max(self.config.loop.taper_s, 1e-6), 0, 1)
             pose = pose * (0.5 * (1 + np.cos(np.pi * u)))[:, None]
@@ -653,7 +695,13 @@ class Runtime:
         dt = T if self._t_last_cycle is None else t - self._t_last_cycle
         ahead = self.t_sample + self.latency + self.config.loop.drive_lag_s
         t_meas = float(np.mean(self.t_sample))
-        poses = self._motion_pose(np.concatenate([self.t_sample, ahead, ahead + T, [t_meas]]))
+        times = np.concatenate([self.t_sample, ahead, ahead + T, [t_meas]])
+        if self.apc is None:
+            poses = self._motion_pose(times)
+        else:   # the legs play APC's drive; the target stays what the response is compared with
+            poses = self._motion_pose(times[:-1], self.apc.motion)
+            poses = np.vstack([poses, self._motion_pose(times[-1:])])
+            self._adapt(t_meas)
         refs = (np.atleast_2d(kin.inverse_kinematics(self.geom, poses[:-1]))
                 - self.geom.leg_min_m) * 1e3
         idx = np.arange(self.n)
@@ -671,6 +719,50 @@ class Runtime:
             self.stop_t0 = None
             self.safety.motion_finished(t)
             self.controller.reset()
+
+    def _adapt(self, t_meas: float) -> None:
+        """APC: hand this cycle's measured pose to it (not while stopping: the stop taper is
+        not the motion), and pre-flight any correction it proposes off the loop."""
+        if self.stop_t0 is not None or self.safety.state is not State.RUNNING:
+            return
+        proposal = self.apc.observe(t_meas - self.motion_t0, self.pose_meas)
+        if proposal is not None:
+            self._spawn(self._check_correction(self.apc, proposal), "apc pre-flight")
+
+    async def _check_correction(self, apc: Apc, proposal: Proposal) -> None:
+        """Pre-flight a correction from its blend to the end of the motion (in a thread: a
+        minute of motion takes tens of ms); a refused one is tried with half the step, up to
+        ``controllers.apc.HALVINGS`` times, then the DOFs keep their drive (a notice says so)."""
+        report = None
+        try:
+            for _ in range(HALVINGS + 1):
+                rest = proposal.remaining()
+                report = await asyncio.to_thread(
+                    preflight_check, rest, self.geom, self.envelope,
+                    rate_hz=max(self.rate_hz, 50.0), duration_s=rest.duration_s,
+                    bandwidth=Bandwidth.from_config(self.config.loop))
+                if report.accepted:
+                    break
+                proposal = proposal.halved()
+        except Exception as err:  # noqa: BLE001 - a failed check applies nothing
+            log.error("apc: pre-flight of a correction failed: %s", err, exc_info=True)
+            apc.drop()
+            return
+        if apc is not self.apc or self.motion is None:   # the motion ended meanwhile
+            apc.drop()
+            return
+        dofs = ", ".join(DOFS[d] for d in proposal.dofs)
+        if not report.accepted:
+            apc.refuse(proposal, report.message)
+            self._notice(f"apc: a correction of {dofs} refused by pre-flight even at "
+                         f"1/{2 ** HALVINGS} of its step, kept as it was and no longer adapted "
+                         f"(from the correction's start: {report.message})", "warning")
+            return
+        if not apc.accept(proposal, self.now() - self.motion_t0):
+            log.info("apc: correction of %s pre-flighted too late, measured again", dofs)
+        elif proposal.fraction < 1:
+            self._notice(f"apc: a correction of {dofs} limited to {proposal.fraction:g} of its "
+                         f"step by pre-flight", "warning")
 
     def _park(self, t: float) -> None:
         err = self.neutral_mm - self.pos_mm

@@ -224,10 +224,11 @@ async def enable_and_park(rt: Runtime, who: str = "", timeout_s: float = 60.0) -
 
 
 async def play(rt: Runtime, planned: PlannedMotion, who: str = "",
-               run_dir: str | Path | None = None) -> dict[str, Any]:
+               run_dir: str | Path | None = None, reference: Any = None) -> dict[str, Any]:
     """Play a planned motion from Parked to Parked and return the tracking metrics.
     ``run_dir``: the run recording this play, if any (``metrics`` reads a long motion's
-    beginning from it)."""
+    beginning from it). ``reference``: the target motion an iterated drive aims at, which
+    the metrics then judge the platform against (see ``metrics``)."""
     # the pre-flight of a long motion takes longer than the loop's slack: off the loop
     checked = await asyncio.to_thread(preflight, planned, rt.config.platform,
                                       loop=rt.config.loop)
@@ -235,14 +236,18 @@ async def play(rt: Runtime, planned: PlannedMotion, who: str = "",
     t0 = rt.motion_t0
     await wait_for(rt, {State.PARKED, State.FAULT}, planned.duration_s + 30.0)
     await wait_at_rest(rt)
-    result = metrics(rt, planned, t0, run_dir=run_dir)
+    result = metrics(rt, planned, t0, run_dir=run_dir, reference=reference)
     result["preflight"] = report
     return result
 
 
 def metrics(rt: Runtime, planned: PlannedMotion, t0: float,
-            run_dir: str | Path | None = None) -> dict[str, Any]:
+            run_dir: str | Path | None = None, reference: Any = None) -> dict[str, Any]:
     """Tracking, fidelity, leg and attitude metrics of the motion started at loop time ``t0``.
+
+    ``reference``: for a drive played to reach a target (drive iteration), the target motion
+    (a ``controllers.seastate`` motion on the same time base): the commanded pose the
+    figures compare with is then the target's at each sample, not the drive the loop played.
 
     The runtime keeps the last ``[loop] history_window_s`` of a motion in memory; for a longer
     one the part before that window is read from the recording in ``run_dir``, or, without
@@ -253,6 +258,8 @@ def metrics(rt: Runtime, planned: PlannedMotion, t0: float,
         return {"state": state, "fault": rt.safety.fault_cause, "dof": {}, "legs": {},
                 "fidelity": {}, "loop": _loop(rt)}
     t = s["t"] - t0
+    if reference is not None:
+        s["pose_cmd"] = np.atleast_2d(reference.pose(np.clip(t, 0.0, planned.duration_s)))
     t_from, t_to = planned.taper_s, planned.duration_s - planned.taper_s
     dof = tracking_metrics(t, s["pose_cmd"], s["pose_meas"], t_from, t_to, planned.freqs_hz)
     legs = leg_metrics(t, s["leg_target_mm"], s["leg_meas_mm"], rt.leg_names, t_from, t_to)

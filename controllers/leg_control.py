@@ -18,6 +18,17 @@ runtime knows the trajectory ahead, so the timing is compensated in the feedforw
   limits are narrowed each step to what is left of the speed limit after the feedforward (and
   to ``correction_limit_m_s``), so the controller's anti-windup sees the real saturation.
 
+* **Reversal compensation** (``ReversalCompensation``, off unless configured). The drive
+  closes its speed loop on the motor: at each reversal its PI integrator must swing the
+  friction torque from one sign to the other, and meanwhile the motor falls behind the speed
+  it is told by about ``2·r·T_c / (J·KVP·KVI)`` (the lost motion at the reversal, ~0.13 mm on
+  the simulated bench's drives); the rod behind a single nut loses the backlash on top. Both
+  are fed forward: when the previewed velocity changes sign, the command carries the lost
+  travel ``reversal_m`` in the new direction over the period it acts on, and the reference
+  leads by ``± backlash_m / 2`` (the motor must take up the gap before the rod moves). The
+  direction switches linearly over ``switch_speed_m_s``, so a reversal spreads over the cycles
+  where the speed is that small.
+
 SI throughout: m, m/s, s. ``make_controller`` builds the feedback controller by name with the
 default parameters below, tuned for the bench (see tests/test_controllers.py for the plant).
 """
@@ -44,12 +55,22 @@ CORRECTION_LIMIT_M_S = 0.05  # feedback authority: 10 % of the speed limit
 # the edge of the fuzzy universe well before the 5 mm following-error trip.
 # Kp = 5 /s sits near the critically damped gain of the sampled loop with a 30 ms delay
 # (~5.4 /s) and stays well damped with a full-period delay; Ki = 2 /s^2 removes speed-scale
-# errors without much overshoot. The fuzzy tuner moves Kp by up to about +-1.6 /s and Ki by
-# +-1.6 /s^2. Encoder feedback is noise-free at 0.1 um, so the error rate needs no filter.
+# errors without much overshoot. Encoder feedback is noise-free at 0.1 um, so the error rate
+# needs no filter.
+# The fuzzy tuner's scaling was retuned on the dynamic plant (sim/plant.py, 10 Hz, Table 7
+# presets): there the following error is the drive's friction lost motion just after each
+# reversal, 0.1-0.2 mm, which the old universe (1 mm, 10 mm/s) left in its ZO/PS terms, so
+# fuzzy and PID differed by 1-5 %. With e at 0.1 mm and ec at 1 mm/s full scale a reversal
+# reaches the PB terms, and kp_scale = 3 lets Kp rise to ~13 /s there for a cycle or two,
+# while small errors keep the PID's gains; ki_scale stays 0.6, so Ki never reaches 0 and the
+# bumpless start keeps its integrator. Measured side by side with PID+FF (bench perf
+# tracking, README): worst-leg RMS following error 10-20 % lower; on the discrete plant of
+# tests/test_controllers.py the mismatched case's worst errors fall from 0.73 %, 0.37 deg,
+# 0.69 % to 0.48 %, 0.26 deg, 0.47 %.
 DEFAULT_PARAMS: dict[str, dict[str, float]] = {
     "pid": {"kp": 5.0, "ki": 2.0, "kd": 0.0, "d_filter_s": 0.0},
-    "fuzzy": {"kp0": 5.0, "ki0": 2.0, "kd0": 0.05, "kp_scale": 0.6, "ki_scale": 0.6,
-              "kd_scale": 0.02, "e_full_scale": 0.001, "ec_full_scale": 0.01,
+    "fuzzy": {"kp0": 5.0, "ki0": 2.0, "kd0": 0.05, "kp_scale": 3.0, "ki_scale": 0.6,
+              "kd_scale": 0.02, "e_full_scale": 0.0001, "ec_full_scale": 0.001,
               "d_filter_s": 0.0},
 }
 
@@ -109,22 +130,51 @@ def make_controller(name: str, n: int, params: Mapping[str, float] | None = None
     return cls(n, **merged, output_limits=(-limit, limit))
 
 
+class ReversalCompensation(NamedTuple):
+    """Feedforward of what a leg loses at each reversal of its velocity (module docstring).
+
+    ``reversal_m``: travel fed forward in the new direction at each reversal (the drive's
+    friction lost motion), >= 0; ``backlash_m``: the rod's play, the reference leads by half
+    of it in the direction of travel, >= 0; ``switch_speed_m_s``: the speed over which the
+    direction switches, > 0.
+    """
+
+    reversal_m: float = 0.0
+    backlash_m: float = 0.0
+    switch_speed_m_s: float = 1e-3
+
+    def check(self) -> "ReversalCompensation":
+        for name in ("reversal_m", "backlash_m", "switch_speed_m_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0) or (name == "switch_speed_m_s" and v == 0):
+                raise ValueError(f"compensation {name} must be finite and "
+                                 f"{'> 0' if name == 'switch_speed_m_s' else '>= 0'}, got {v!r}")
+        return self
+
+    def direction(self, velocity_m_s: np.ndarray) -> np.ndarray:
+        """The smoothed direction of travel in [-1, 1]."""
+        return np.clip(velocity_m_s / self.switch_speed_m_s, -1.0, 1.0)
+
+
 class LegController:
     """Feedforward + feedback speed command for ``n`` legs.
 
     Args:
         controller: the feedback ``Controller`` (from ``make_controller``).
         speed_limit_m_s: leg speed limit, > 0.
+        compensation: reversal feedforward (``ReversalCompensation``), None for none.
     Raises:
-        ValueError: bad speed limit.
+        ValueError: bad speed limit or compensation.
     """
 
     def __init__(self, controller: Controller,
-                 speed_limit_m_s: float = LEG_SPEED_LIMIT_M_S) -> None:
+                 speed_limit_m_s: float = LEG_SPEED_LIMIT_M_S,
+                 compensation: ReversalCompensation | None = None) -> None:
         if not (math.isfinite(speed_limit_m_s) and speed_limit_m_s > 0):
             raise ValueError(f"speed_limit_m_s must be finite and > 0, got {speed_limit_m_s}")
         self.controller = controller
         self.speed_limit_m_s = float(speed_limit_m_s)
+        self.compensation = compensation.check() if compensation else None
         self.reset()
 
     @property
@@ -141,6 +191,8 @@ class LegController:
         """
         self._pending = initial_speed_m_s
         self._last_error: np.ndarray | None = None
+        self._direction: np.ndarray | None = None
+        self.compensation_m_s = np.zeros(self.n)
         self.controller.reset()
         self.following_error_m = np.zeros(self.n)
 
@@ -160,6 +212,8 @@ class LegController:
         ff = np.broadcast_to(np.asarray(velocity_ff_m_s, float), (self.n,))
         if not (np.all(np.isfinite(error)) and np.all(np.isfinite(ff))):
             raise ValueError("positions and feedforward velocity must be finite")
+        if self.compensation is not None:
+            error, ff = self._compensate(error, ff, dt)
         d_error = np.zeros(self.n) if self._last_error is None else (error - self._last_error) / dt
         self._last_error = error
         if self._pending is not None:
@@ -173,6 +227,17 @@ class LegController:
         feedback = self.controller.step(error, d_error, dt, limits=(fb_lo, np.maximum(fb_hi, fb_lo)))
         self.following_error_m = error
         return np.clip(ff + feedback, -vmax, vmax)
+
+    def _compensate(self, error: np.ndarray, ff: np.ndarray,
+                    dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reversal feedforward: the reference leads by half the backlash in the direction
+        of travel, and a change of direction feeds its lost travel forward in this command."""
+        comp = self.compensation
+        direction = comp.direction(ff)
+        last = direction if self._direction is None else self._direction   # no kick at start
+        self._direction = direction
+        self.compensation_m_s = (direction - last) * (comp.reversal_m + comp.backlash_m) / (2 * dt)
+        return error + direction * comp.backlash_m / 2, ff + self.compensation_m_s
 
     @property
     def terms(self) -> PIDTerms:

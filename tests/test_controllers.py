@@ -96,10 +96,13 @@ def meets_targets(m: np.ndarray) -> bool:
     return bool(np.all(m[:, 0] <= 2.0) and np.all(np.abs(m[:, 1]) <= 2.0) and np.all(m[:, 2] <= 2.0))
 
 
-# Measured with these functions (worst over the 9 legs: amplitude error, |phase|, RMS error):
-#   nominal     fuzzy+FF 0.04 %, 0.03 deg, 0.05 %   PID+FF same   PID no FF 6.8 %, 23 deg, 28 %
-#   mismatched  fuzzy+FF 0.73 %, 0.37 deg, 0.70 %   PID+FF 0.76 %, 0.37 deg, 0.71 %
-#               PID no FF 7.4 %, 25 deg, 30 %       fuzzy+FF without preview 4.1 %, 0.5 deg, 2.9 %
+# Measured with these functions (worst over the 9 legs: amplitude error, |phase|, RMS error),
+# with the fuzzy scaling retuned on the dynamic plant (controllers/leg_control.DEFAULT_PARAMS):
+#   nominal     fuzzy+FF 0.04 %, 0.02 deg, 0.05 %   PID+FF same   PID no FF 6.8 %, 23 deg, 28 %
+#   mismatched  fuzzy+FF 0.48 %, 0.26 deg, 0.47 %   PID+FF 0.76 %, 0.37 deg, 0.71 %
+#               PID no FF 7.4 %, 25 deg, 30 %
+#   without latency preview: PID+FF 3.6 %, 0.18 deg, 2.6 %; fuzzy+FF 1.9 %, 0.19 deg, 1.4 %
+#   (its larger proportional gain hides most of the late feedforward)
 @pytest.mark.parametrize("plant", [NOMINAL, MISMATCHED], ids=["nominal", "mismatched"])
 def test_fuzzy_with_feedforward_meets_tracking_targets(plant):
     m = tracking(*simulate("fuzzy", **plant))
@@ -114,9 +117,10 @@ def test_pid_without_feedforward_misses_the_targets():
 
 
 def test_feedforward_without_latency_preview_lags():
-    # Feedforward of the velocity at the sample time arrives ~70 ms late; the feedback hides
-    # the phase error but not the amplitude error it turns into at the short periods.
-    m = tracking(*simulate("fuzzy", preview=False, **NOMINAL))
+    # Feedforward of the velocity at the sample time arrives ~70 ms late; PID feedback hides
+    # the phase error but not the amplitude error it turns into at the short periods (the
+    # retuned fuzzy controller's larger gain hides most of it: see the figures above).
+    m = tracking(*simulate("pid", preview=False, **NOMINAL))
     assert not meets_targets(m) and m[PERIODS_S == 4.0, 2].min() > 2.0, m
 
 

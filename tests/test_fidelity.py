@@ -7,12 +7,11 @@ adds its variance; coherence of x and x + n is S/(S + N)) or from scipy run here
 exported CSV, never from the function under test."""
 from __future__ import annotations
 
-import csv
 import math
 
 import numpy as np
 import pytest
-from scipy import signal
+from helpers.fidelity_csv import scipy_figures as figures_from, steady_columns
 
 from bench.config import load_config
 from bench.metrics import fidelity
@@ -150,29 +149,11 @@ def recorded(tmp_path_factory):
 
 
 def scipy_figures(path, t0: float) -> dict:
-    """The figures of the issue's definition, from the CSV: the steady window's samples
-    (virtual time: every 0.1 s), Welch with 512-sample Hann segments, 50 % overlap."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
-    col = {name: i for i, name in enumerate(rows[0])}
-    data = np.array(rows[1:], dtype=float)
-    t = data[:, col["t_s"]] - t0
-    keep = (t >= TAPER_S) & (t <= DURATION_S - TAPER_S)
-    assert np.allclose(np.diff(t[keep]), 1 / RATE_HZ, atol=1e-6)   # uniform: no resampling
-    c, m = data[keep, col["heave_cmd_mm"]], data[keep, col["heave_meas_mm"]]
-    kw = dict(fs=RATE_HZ, window="hann", nperseg=512, noverlap=256)
-    f, pcc = signal.welch(c, **kw)
-    _, pmm = signal.welch(m, **kw)
-    _, pcm = signal.csd(c, m, **kw)
-    _, coh = signal.coherence(c, m, **kw)
-    band = pcc >= 0.05 * pcc.max()
-    h = pcm[band] / pcc[band]
-    return {"hs_cmd": 4 * c.std(), "hs_meas": 4 * m.std(),
-            "hs_error_pct": 100 * (m.std() / c.std() - 1),
-            "tp_cmd_s": 1 / f[1:][np.argmax(pcc[1:])], "tp_meas_s": 1 / f[1:][np.argmax(pmm[1:])],
-            "rms_error_pct": 100 * np.sqrt(np.mean((m - c) ** 2)) / c.std(),
-            "coherence": coh[band].mean(), "gain": np.abs(h).mean(),
-            "phase_deg": np.degrees(np.angle(h)).mean()}
+    """The figures of the issue's definition, from the CSV's steady window (virtual time:
+    every 0.1 s), by scipy directly (tests/helpers/fidelity_csv.py)."""
+    _, c, m = steady_columns(path, t0, TAPER_S, DURATION_S, RATE_HZ, "heave_cmd_mm",
+                             "heave_meas_mm")
+    return figures_from(c, m, RATE_HZ)
 
 
 @pytest.mark.timeout(600)

@@ -154,7 +154,7 @@ def test_reflected_mass_of_pure_heave():
 
 def test_configuration_names_a_bad_plant_and_a_bad_parameter():
     text = DEFAULT_CONFIG.read_text(encoding="utf-8")
-    assert parse_config(text).sim.plant == "ideal"             # the default, for now
+    assert parse_config(text).sim.plant == "dynamic"           # the default
     bad_plant = text.replace("[sim]\n", '[sim]\nplant = "rigid"\n', 1)
     with pytest.raises(ConfigError, match=r"sim\.plant.*'ideal' or 'dynamic'"):
         parse_config(bad_plant, "bench.toml")

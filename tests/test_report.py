@@ -98,12 +98,52 @@ def test_report_is_self_contained_with_figures(run_dir, capsys):
                     "Comparison with the paper", "Manifest", "fuzzy rule tables"):
         assert section in html
     images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
-    assert len(images) == 4
+    # deck, lifting end, stresses, spectra, following error vs stroke phase, fidelity
+    assert len(images) == 6
+    for alt in ("following error vs phase", "fidelity"):
+        assert f'alt="{alt}"' in html
     for b64 in images:
         assert base64.b64decode(b64)[:8] == b"\x89PNG\r\n\x1a\n"
     assert "src=\"http" not in html and "<script" not in html
     assert main_report([run_dir.name, "--dir", str(run_dir.parent)]) == 0
     assert capsys.readouterr().out.strip() == str(path)
+
+
+@pytest.fixture(scope="module")
+def moderate_run(tmp_path_factory):
+    """A 45 s moderate-sea play on the default simulated bench (the dynamic plant)."""
+    runs = tmp_path_factory.mktemp("moderate")
+    cfg = load_config()
+    assert cfg.sim.plant == "dynamic"
+    planned = plan_motion({"preset": "moderate", "duration_s": 45.0}, default_taper_s=5.0)
+
+    async def go():
+        async with bench_session(cfg, sim=True) as rt:
+            await enable_and_park(rt)
+            rec = RunRecording.start(rt, planned, directory=str(runs), operator="ana")
+            return rec.finish("completed", await play(rt, planned, who="ana"))
+    return runs / clock.run(go(), virtual=True)
+
+
+def test_reversal_spikes_in_the_recorded_following_error(moderate_run):
+    """The paper's "relatively large displacement change at the highest point and the lowest
+    point": on the dynamic plant each leg's following error, against the phase of its stroke,
+    is larger at the reversals (0°, 180°) than mid-stroke (90°, 270°); the report plots it."""
+    from bench.metrics import stroke_phase_profile
+    with RunReader(moderate_run) as run:
+        a, sea = run.arrays(), run.manifest["sea_state"]
+    t0 = json.loads((moderate_run / "metrics.json").read_text())["motion_t0_s"]
+    keep = ((a["t_s"] >= t0 + sea["taper_s"])
+            & (a["t_s"] <= t0 + sea["duration_s"] - sea["taper_s"]))
+    for leg in range(1, 7):
+        centres, mean, _ = stroke_phase_profile(a[f"leg{leg}_target_mm"][keep],
+                                                a[f"leg{leg}_following_error_mm"][keep], 36)
+        # degrees from the nearest reversal (0 or 180) of each 10-degree bin
+        off = np.minimum(centres % 180, 180 - centres % 180)
+        reversal = np.nanmax(mean[off <= 20])   # the peak near the top and the bottom
+        mid = np.nanmean(mean[off >= 70])       # mid-stroke, where the leg runs fastest
+        assert reversal > 2 * mid, (leg, reversal, mid)
+    assert 'alt="following error vs phase"' in write_run_report(moderate_run).read_text()
 
 
 def test_report_compares_in_and_out_of_sample_and_notes_yield(run_dir):
