@@ -14,12 +14,12 @@ metric that could not be computed is null, with a ``why`` beside it.
     bench play --jonswap 0.04,4,3.3,7 --duration 200 --sim --fast --iterate 2
     bench play --drive RUN_ID --sim --fast
     bench check rough --duration 120
+    bench check campaigns/table7.toml
 
 ``--iterate N`` (drive iteration, ``bench/identify.py``) plays N passes and then the corrected
 drive as the run; every pass is pre-flighted and recorded, and the figures of each are judged
 against the target motion, not the drive. ``--drive RUN_ID`` plays the drive stored with an
 iterated run against that run's target.
-    bench check campaigns/table7.toml
 """
 from __future__ import annotations
 
