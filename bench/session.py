@@ -238,6 +238,9 @@ async def play(rt: Runtime, planned: PlannedMotion, who: str = "",
     await wait_at_rest(rt)
     result = metrics(rt, planned, t0, run_dir=run_dir, reference=reference)
     result["preflight"] = report
+    if rt.apc is not None:      # what APC did to the drive: each DOF's correction, refusals
+        summary = rt.apc.summary()
+        result["apc"] = {"dofs": summary["dofs"], "refusals": summary["refusals"]}
     return result
 
 

@@ -75,6 +75,9 @@ def test_apc_converges_within_a_few_cycles_through_the_runtime():
     assert 1 <= heave["updates"] <= 6 and heave["frozen"] is None
     assert heave["amplitude_pct"] == pytest.approx(-cycles_off[2][0], abs=0.3)
     assert summary["refusals"] == 0 and not [n for n in notices if "apc" in n["text"]]
+    # the play's result (and so the run's metrics and the JSON) says what APC did
+    assert "apc" not in off and on["apc"]["dofs"]["heave"] == heave
+    assert on["apc"]["refusals"] == 0
     # the metrics compare with the target, not with the corrected drive
     assert (abs(on["dof"]["heave"]["amplitude_error_pct"])
             < abs(off["dof"]["heave"]["amplitude_error_pct"]) / 3)
