@@ -35,6 +35,7 @@ from .config import BenchConfig, load_config
 from .loopstats import LOOP_TARGET_P99_ERROR_MS, HostProbe, host_floor_note
 from .metrics import reversal_metrics
 from .motionspec import parse_jonswap, plan_motion
+from .run_record import json_clean
 from .session import bench_session, enable_and_park, play, simulated_on_ptys
 
 STATES = ("slight", "moderate", "rough")
@@ -106,18 +107,9 @@ async def _play_states(cfg, states, controller: str, spec_extra: dict, sim: bool
                                        planned.duration_s - planned.taper_s)
                 s["reversal_peak_following_error_mm"] = rev["worst_peak_mm"]
                 s["fidelity"] = {d: result["fidelity"].get(d, {}) for d in ("heave", "pitch")}
-                s["apc"] = _plain(rt.apc.summary()) if rt.apc is not None else None
+                s["apc"] = json_clean(rt.apc.summary()) if rt.apc is not None else None
             out[name] = s
     return out
-
-
-def _plain(x: Any) -> Any:
-    """numpy scalars inside ``x`` as Python floats (strict JSON)."""
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_plain(v) for v in x]
-    return float(x) if isinstance(x, np.floating) else x
 
 
 #: the columns of ``bench perf tracking``: (controller, [compensation] and [apc] enabled, plant)

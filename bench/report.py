@@ -34,7 +34,7 @@ from sim.arm_calibration import load_validation  # noqa: E402
 from .dhdas import imported_stress_channels  # noqa: E402
 from .metrics import (BAND_SHARE_OF_PEAK, STILL_HS, spectra, stroke_phase_profile,  # noqa: E402
                       uniform_window)
-from .run_record import METRICS_FILE, measure_run  # noqa: E402
+from .run_record import METRICS_FILE, measure_run, recorded_rate_hz  # noqa: E402
 from .runread import RecordingError, RunReader  # noqa: E402
 from .strain import laser_lag_s, load_geometry, load_material, rigid_lifting_end_mm  # noqa: E402
 
@@ -262,12 +262,6 @@ def figure_fidelity(a: dict, window: tuple[float, float], rate_hz: float) -> str
 
 
 # -- run report -----------------------------------------------------------------------------
-def _rate_hz(t_s: np.ndarray) -> float:
-    """The recorded rate (the loop's): 1 / the median sample interval."""
-    dt = np.diff(t_s[np.isfinite(t_s)])
-    return float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 10.0
-
-
 def preset_of(manifest: dict) -> str | None:
     """The Table 7 preset a run played (``preset rough`` in its sea state), or None."""
     sea = manifest.get("sea_state") or {}
@@ -374,8 +368,9 @@ def run_sections(run_dir: Path, verdicts: dict | None = None, *, figures: bool =
             window = _steady(sea, t0, dur)
             legs = sorted({c.split("_")[0] for c in a if c.endswith("_following_error_mm")
                            and not c.endswith("_drive_following_error_mm")})
+            rate_hz = recorded_rate_hz(man, metrics)
             for uri, alt in ((figure_reversals(a, window, legs), "following error vs phase"),
-                             (figure_fidelity(a, window, _rate_hz(a["t_s"])), "fidelity")):
+                             (figure_fidelity(a, window, rate_hz), "fidelity")):
                 if uri:
                     out.append(_img(uri, alt))
     out.append("<h3>Tracking</h3>" + tracking_table(metrics))

@@ -452,6 +452,11 @@ class RunRecording:
         return self.run_id
 
 
+def recorded_rate_hz(manifest: dict, metrics: dict) -> float:
+    """The loop rate a run was recorded at: its manifest's, else its metrics'."""
+    return float(manifest.get("loop_rate_hz") or metrics["loop"]["rate_hz"])
+
+
 def json_clean(obj: Any) -> Any:
     """``obj`` as strict JSON data: numpy to Python, NaN/inf to None, unknown objects to str."""
     if isinstance(obj, dict):
@@ -530,7 +535,7 @@ def measure_run(run_dir, planned, metrics: dict) -> dict[str, float | None]:
     material = load_material()
     pose = [f"{d}_{kind}_{u}" for kind in ("cmd", "meas") for d, u in DOF_UNITS.items()]
     with RunReader(run_dir) as run:
-        rate_hz = float(run.manifest.get("loop_rate_hz") or metrics["loop"]["rate_hz"])
+        rate_hz = recorded_rate_hz(run.manifest, metrics)
         wanted = pose + [c for c in run.channels if c.startswith("stress_")
                          or c in ("pose_t_s", "laser_mm", "laser_t_s")]
         a = read_channels(run, wanted)

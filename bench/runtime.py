@@ -445,9 +445,9 @@ class Runtime:
         run's record waits for before it closes."""
         if self._servo_on or np.any(self.speed_cmd_mm_s):
             return False
-        return all(self.misses[i] or fb is None or getattr(fb, "speed_mm_s", None) is None
-                   or abs(fb.speed_mm_s) < REST_SPEED_MM_S
-                   for i, fb in enumerate(self.feedback))
+        # (a leg whose read failed or was not trusted this cycle has no feedback: None)
+        return all(fb is None or fb.speed_mm_s is None or abs(fb.speed_mm_s) < REST_SPEED_MM_S
+                   for fb in self.feedback)
 
     def shutdown(self) -> None:
         self._stop.set()
