@@ -359,8 +359,12 @@ class AsdB2(Commissioned):
 
         P2-30=5 goes first, so none of the writes below (nor any cyclic write later) reaches
         the EEPROM. P4-07 is pre-loaded with SON=0 before P3-06 hands the DIs to software, so
-        switching the mask cannot enable the servo. Raises the link's DeviceError subclasses,
-        and ``CommissioningError`` naming the parameter when a read-back differs.
+        switching the mask cannot enable the servo. The comm watchdog is left disarmed
+        (P3-04 = 0, P3-03 set): the drives of one bus are commissioned in turn, which on a slow
+        bus outlasts the watchdog, so the one who starts feeding the drive arms it
+        (``arm_watchdog``; the runtime does before its first cycle). Raises the link's
+        DeviceError subclasses, and ``CommissioningError`` naming the parameter when a
+        read-back differs.
         """
         self.forget_commissioning()
         code, meaning = await self.read_alarm()
@@ -393,7 +397,7 @@ class AsdB2(Commissioned):
                 for di, function in di_functions(o)]
         return out + [(M.di_software_state, self._di_state(son=False)),
                       (M.di_software_mask, self.di_mask), (M.control_mode, o.control_mode),
-                      (M.comm_fault_mode, o.comm_fault_stop), (M.comm_watchdog, o.comm_watchdog)]
+                      (M.comm_fault_mode, o.comm_fault_stop), (M.comm_watchdog, 0)]
 
     async def _check(self, reg: Reg, value: int) -> None:
         got = await self._read(reg)
@@ -401,6 +405,14 @@ class AsdB2(Commissioned):
             raise CommissioningError(self.channel.where(reg.address, param_name(reg.address)),
                                      f"wrote {value} (0x{value:04X}), read back {got} "
                                      f"(0x{got:04X})")
+
+    async def arm_watchdog(self) -> None:
+        """P3-04 = ``options.comm_watchdog`` (RAM only), read back: from now on the drive
+        faults (AL020, with P3-03 = 1) when nothing reaches it for that long, so call this
+        only when something polls it at least that often. Raises ``CommissioningError``
+        when the read-back differs."""
+        await self._write(M.comm_watchdog, self.options.comm_watchdog)
+        await self._check(M.comm_watchdog, self.options.comm_watchdog)
 
     async def disarm_watchdog(self) -> None:
         """P3-04 = 0: the session ends cleanly, so the drive must not latch AL020 (comm time

@@ -325,7 +325,7 @@ async def test_connect_configures_speed_mode_without_wearing_the_eeprom(bus_link
     assert order.index(M.di_software_state.address) < order.index(M.di_software_mask.address)
     assert twin.get(M.di_software_mask) == 0x001D and not twin.servo_on
     assert (twin.get(M.control_mode), twin.get(M.comm_fault_mode), twin.get(M.comm_watchdog)) \
-        == (0x0004, 1, 1)
+        == (0x0004, 1, 0)   # P3-03 set; P3-04 armed by whoever feeds the drive
 
 
 async def test_speed_command_moves_the_cylinder_and_feedback_agrees(bus_link):

@@ -57,8 +57,9 @@ MANUAL_ADDRESSES = {
     "di_software_state": 0x040E,           # P4-07
 }
 
-#: The writes connect() must make with the default options and a watchdog of 7 (distinct
-#: from P3-03's 1, so a swap of the two shows): (function, address, words).
+#: The writes connect() must make with the default options: (function, address, words). The
+#: watchdog stays disarmed (P3-04 = 0) until ``arm_watchdog``, which writes the configured
+#: value (7 below, distinct from P3-03's 1, so a swap of the two shows).
 CONNECT_WRITES = {
     0x023C: (6, (5,)),            # P2-30 = 5: the writes below stay in RAM
     0x0112: (16, (0, 0)),         # P1-09 = 0 rpm, int32 low word first, one FC10
@@ -75,7 +76,7 @@ CONNECT_WRITES = {
     0x030C: (6, (0b0001_1101,)),  # P3-06: DI1, DI3, DI4, DI5 come from P4-07
     0x0102: (6, (0x0004,)),       # P1-01 = Sz, internal speed
     0x0306: (6, (1,)),            # P3-03 FLT = 1: fault and stop on a communication loss
-    0x0308: (6, (7,)),            # P3-04 CWD = 7
+    0x0308: (6, (0,)),            # P3-04 CWD = 0: disarmed while the bus is commissioned
 }
 
 
@@ -276,6 +277,17 @@ def test_a_silent_drive_times_out_naming_p0_01_and_the_feedback_block():
         on_bus(dev, connect, timeout_s=0.02, retries=0)
     with pytest.raises(DeviceTimeout, match=r"register 0x0012 P0-09..P0-13"):
         on_bus(dev, feedback, timeout_s=0.02, retries=0)
+
+
+def test_arming_the_watchdog_writes_p3_04_and_reads_it_back():
+    dev = memory()
+
+    async def work(drive):
+        await drive.arm_watchdog()
+
+    on_bus(dev, work, options=AsdB2Options(comm_watchdog=7))
+    assert writes(dev) == [(6, 0x0308, (7,))]
+    assert dev.holding[0x0308] == 7
 
 
 def test_disarming_the_watchdog_writes_p3_04_zero():

@@ -15,7 +15,8 @@ import pytest
 
 from seabench.bench.config import load_config
 from seabench.bench.loop.devices import CONNECT_TIMEOUT_S, connect_all, open_devices
-from seabench.bench.loop.session import make_simulated
+from seabench.bench.loop.session import bench_session, make_simulated
+from seabench.drivers.asd_b2 import M
 from seabench.drivers import clock
 from seabench.drivers.errors import ConnectError, ConnectTimeout, DeviceTimeout
 
@@ -184,3 +185,38 @@ def test_the_command_line_prints_every_failure_without_a_traceback(tmp_path):
     assert [line.split(":")[0].strip() for line in lines[1:]] == [f"bus {n}" for n in ports]
     assert all(f"cannot open serial port {tmp_path}/ttyUSB{i}" in line
                for i, line in enumerate(lines[1:]))
+
+
+def test_a_slow_bus_trips_no_watchdog_while_its_other_drives_are_commissioned():
+    """At 9600 baud the drives of one bus take about a second each to commission (writes,
+    then every setting read back), in turn. A drive must not be left with its comm watchdog
+    (P3-04, 1 s) running meanwhile: the drives are commissioned with it disarmed and armed
+    when the loop starts feeding them, so none latches AL020 before the first cycle, and
+    every one of them is armed (and fed) once the loop runs."""
+    buses = {n: b.model_copy(update={"baudrate": 9600, "timeout_ms": 200})
+             for n, b in CFG.buses.items()}
+    cfg = CFG.model_copy(update={"buses": buses,
+                                 "loop": CFG.loop.model_copy(update={"rate_hz": 2.0})})
+    sim_cfg, sb = make_simulated(cfg)
+    for bus in sb.buses.values():   # the devices were set up for 9600 baud (P3-01 etc.)
+        for twin in bus.devices:
+            twin.line = bus.line
+    drives = {d.name: sb.twins[d.name] for d in cfg.devices if d.kind == "asd-b2"}
+
+    async def go():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        async with bench_session(sim_cfg, simbench=sb) as rt:
+            connect_s = loop.time() - t0
+            await asyncio.sleep(3.0)        # virtual: six cycles
+            sb.world.advance_to(loop.time())
+            return connect_s, {n: t.alarm for n, t in drives.items()}, \
+                {n: t.holding[M.comm_watchdog.address] for n, t in drives.items()}, \
+                [n["text"] for n in rt.notices]
+
+    with sb:
+        connect_s, alarms, armed, notices = clock.run(go(), virtual=True)
+    assert connect_s > 2.0, connect_s           # the case: commissioning outlasts the watchdog
+    assert alarms == {n: 0 for n in drives}, notices
+    assert armed == {n: 1 for n in drives}
+    assert not [t for t in notices if "AL020" in t], notices

@@ -312,6 +312,8 @@ async def test_driver_sets_and_disarms_the_watchdog_at_p3_03_and_p3_04(bus_link)
     async with bus_link(b2_bus("manual-b2-wd", twin)) as link:
         drive = AsdB2(link.channel(device_settings("leg1", 1, timeout_s=0.2)), options)
         await drive.connect()
+        assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 0)   # disarmed at connect
+        await drive.arm_watchdog()
         assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 5)
         await drive.disarm_watchdog()
     assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 0)

@@ -295,6 +295,7 @@ class Runtime(DriveSupervision, Auxiliaries):
         gc.disable()
         self._set_realtime(self.config.loop.realtime_priority)
         try:
+            await self._arm_watchdogs()      # the cycles below feed them from now on
             while not self._stop.is_set():
                 start = self._cycle_start = loop.time()
                 self._deadline = t_next + self.period_s

@@ -103,6 +103,8 @@ class DriveSupervision:
         ``COMMISSION_RETRY_S`` (one that is not the project's own is logged with its traceback)."""
         try:
             await connect_device(drv)
+            if isinstance(drv, AsdB2):
+                await drv.arm_watchdog()     # the loop feeds it from the next cycle on
             if name in self.leg_names and not drv.settings_kept:
                 await self._check_origin(self.leg_names.index(name))
         except Exception as err:  # noqa: BLE001 - the bench stays in Fault; retried
@@ -275,6 +277,19 @@ class DriveSupervision:
             estop["zeroed_monotonic_s"] = time.monotonic()
         await self._per_drive(off)
         self._servo_on = False
+
+    async def _arm_watchdogs(self) -> None:
+        """Before the first cycle: P3-04 armed on every commissioned drive (connect leaves it
+        disarmed; a bus's drives are commissioned in turn, which can outlast it). A drive
+        whose watchdog does not arm faults the bench and is commissioned again (and armed)."""
+        async def arm(name: str, drive: AsdB2) -> None:
+            try:
+                if drive.commissioned:
+                    await drive.arm_watchdog()
+            except DeviceError as err:
+                drive.forget_commissioning()
+                self._fault(f"{name}: comm watchdog (P3-04) not armed: {err}")
+        await self._per_drive(arm)
 
     async def _disarm_watchdogs(self) -> None:
         """End of a clean session, servos off: P3-04 = 0 on every commissioned drive, so
