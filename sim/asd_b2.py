@@ -462,7 +462,7 @@ class AsdB2Twin(Twin):
         code = self.holding[_P3_04]
         if code and self._alarm == 0:
             due = self._last_comm_s + code * self.watchdog_unit_s - self._t_s
-            if due < dt:
+            if due < dt and not self._unheard(due - dt):
                 head = max(due, 0.0)
                 self._t_s += head
                 self._lag_s += head
@@ -470,6 +470,15 @@ class AsdB2Twin(Twin):
                 self._watchdog(due=True)
         self._t_s += dt
         self._lag_s += dt
+
+    def _unheard(self, due_from_end_s: float) -> bool:
+        """Whether the bus has not yet heard the wire up to the watchdog's deadline
+        (``due_from_end_s`` after the end of the step being counted, on the world's clock):
+        a frame sent before it may still wait unread (a stalled pty server), so the
+        deadline is looked at again in a later step."""
+        heard = self.heard_until()
+        return heard is not None and self._world is not None and \
+            heard < self._world_seen_s + due_from_end_s
 
     def _settle(self) -> None:
         """Integrate the time stepped since the last look, exactly: the command is constant

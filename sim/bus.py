@@ -59,9 +59,14 @@ class SimBus:
         #: transmissions on the wire (start, end) in s, requests and replies, oldest first
         self._wire: list[tuple[float, float]] = []
         self._memory_s = WIRE_MEMORY_S   # how long an ended frame is kept (see _on_wire)
+        #: the world time up to which every frame sent on this bus has reached it (a pty
+        #: server sets it as it reads; None: at once, as on the in-process link). A twin's
+        #: comm watchdog does not run out before it: frames may still be waiting unread.
+        self.heard_until_s: float | None = None
 
     def add(self, twin: Twin) -> Twin:
         self.devices.append(twin)
+        twin.heard_until = lambda: self.heard_until_s
         self._memory_s = max(self._memory_s, 2 * twin.silence_s)
         if type(twin).step is not Twin.step:   # no physics, nothing to step
             self.world.follow(twin)

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import select
 import signal
 import sys
 import threading
@@ -41,6 +42,9 @@ PRECISE_S = 2e-3
 #: ``time.sleep`` overshoots by the timer slack (50 us) plus the wake-up latency (0.1-0.2 ms
 #: on a VM); the rest is spun.
 SPIN_S = 0.3e-3
+#: How often an idle server tells its bus that it has heard the wire up to now
+#: (``SimBus.heard_until_s``): a drive's comm watchdog counts only time the server has heard.
+HEARTBEAT_S = 0.02
 
 
 @dataclass
@@ -51,6 +55,7 @@ class ServerStats:
     replies: int = 0             # replies written
     garbage_bytes: int = 0       # bytes dropped while resynchronising
     late_replies: int = 0        # replies written more than 0.5 ms after they were due
+    stalls: int = 0              # times this server did not run for 0.25 s (host or GIL)
     service_s: list[float] = field(default_factory=list)  # rx -> reply written (last 4096)
     late_s: list[float] = field(default_factory=list)     # reply written - due (last 4096)
 
@@ -77,6 +82,8 @@ class PtyBusServer:
         self._buf = b""
         self._t_first = self._t_last = 0.0
         self._flush_handle: asyncio.TimerHandle | None = None
+        self._heartbeat_handle: asyncio.TimerHandle | None = None
+        self._beat_s = 0.0
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self) -> str:
@@ -115,6 +122,7 @@ class PtyBusServer:
         if loop is not None and not loop.is_closed():
             loop.call_soon_threadsafe(loop.stop)
         thread.join()
+        self.bus.heard_until_s = None     # nothing reaches the bus now: watchdogs may run out
         self._close_fds()
         if self.link_path is not None and self.link_path.is_symlink():
             self.link_path.unlink()
@@ -136,6 +144,8 @@ class PtyBusServer:
         loop = self._loop = asyncio.new_event_loop()
         try:
             loop.add_reader(self._master, self._on_readable)
+            self.bus.heard_until_s = self._beat_s = time.monotonic()
+            loop.call_soon(self._heartbeat)
             loop.call_soon(self._ready.set)
             loop.run_forever()
             loop.remove_reader(self._master)
@@ -144,6 +154,22 @@ class PtyBusServer:
             loop.close()
 
     # -- receiving ----------------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        """Tell the bus that every frame written to the pty until now has been read, unless
+        bytes are waiting (then ``_on_readable`` says so once it has served them). A server
+        that did not run (a stalled host, the GIL held elsewhere) has not heard the frames
+        the master wrote meanwhile: the drives' watchdogs wait for it, as the real drives,
+        which received them on time, would not have fired."""
+        now = time.monotonic()
+        if now - self._beat_s > 0.25:
+            self.stats.stalls += 1
+            log.info("pty %s: server did not run for %.2f s", self.bus.name, now - self._beat_s)
+        self._beat_s = now
+        if not select.select([self._master], [], [], 0)[0]:
+            self.bus.heard_until_s = now
+        assert self._loop is not None
+        self._heartbeat_handle = self._loop.call_later(HEARTBEAT_S, self._heartbeat)
+
     def _on_readable(self) -> None:
         try:
             data = os.read(self._master, 4096)
@@ -159,6 +185,7 @@ class PtyBusServer:
         self._t_last = now
         self._buf += data
         self._frame()
+        self.bus.heard_until_s = now     # what was written until the read is served
 
     def _frame(self) -> None:
         """Hand every complete request in the buffer to the bus."""

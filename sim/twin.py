@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from collections import deque
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, Callable, TypeVar
 
 from seabench.drivers import rtu
 from seabench.drivers.registers import Reg
@@ -88,6 +88,9 @@ class Twin:
         self.writable: set[int] = set()
         self.requests = 0
         self.log: deque[Request] = deque(maxlen=LOG_REQUESTS)  # what the bus delivered
+        #: the time up to which the frames on this device's wire have reached it (its bus's
+        #: ``heard_until_s``; None: at once)
+        self.heard_until: Callable[[], float | None] = lambda: None
 
     # -- register image -----------------------------------------------------------------
     def bank(self, function: int) -> dict[int, int]:

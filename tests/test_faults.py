@@ -188,3 +188,54 @@ async def test_a_late_reply_stays_on_the_wire(bus_link) -> None:
         assert bus.counters.collisions == 1
         await clock.sleep_until(t_late + 0.05)
         assert await other.read(0x12, 2) == [512 + 0x12, 512 + 0x13]   # quiet again
+
+
+def test_a_stalled_pty_server_trips_no_watchdog_of_a_drive_the_master_kept_feeding():
+    """``bench sim serve`` may itself be held up (a loaded host, the GIL elsewhere) while the
+    master goes on sending: its frames wait in the pty. The real drive received them on time,
+    so its comm watchdog (P3-04 = 1 s) must not run out on the server's clock meanwhile; it
+    still does when the master stops talking while the server runs."""
+    import time
+
+    from seabench.drivers.asd_b2 import M, AsdB2, device_settings
+    from seabench.drivers.errors import DeviceError
+    from seabench.drivers.link import open_link
+    from seabench.sim.asd_b2 import AsdB2Twin
+    from seabench.sim.pty import PtyBusServer
+    from seabench.sim.world import World
+
+    world = World()
+    bus = SimBus("stalled", LineSettings(115200, "N", 2), world=world)
+    twin = bus.add(AsdB2Twin(1))
+    twin.holding[M.comm_fault_mode.address], twin.holding[M.comm_watchdog.address] = 1, 1
+    world.advance_to(time.monotonic())
+
+    async def go():
+        async def poll_for(seconds: float) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                try:
+                    await drive.read_alarm()
+                except DeviceError:
+                    pass                    # no answer while the server is held up
+                await asyncio.sleep(0.1)
+
+        with PtyBusServer(bus) as server:
+            async with open_link(f"serial://{server.path}?baudrate=115200&parity=N&stopbits=2",
+                                 name=bus.name) as link:
+                drive = AsdB2(link.channel(device_settings("leg1", 1, timeout_s=0.05,
+                                                           retries=0)))
+                await poll_for(0.5)
+                with world.lock:            # the server's thread waits for the twins
+                    await poll_for(1.5)     # and the master goes on sending
+                    world.advance_to(time.monotonic())   # as `bench sim serve`'s ticker
+                await poll_for(0.5)
+                fed = (await drive.read_alarm())[0]
+                await asyncio.sleep(1.5)    # the master stops; the server runs on
+                starved = (await drive.read_alarm())[0]
+                return fed, starved, server.stats.stalls
+
+    fed, starved, stalls = asyncio.run(go())
+    assert stalls >= 1
+    assert fed == 0
+    assert starved == 20
