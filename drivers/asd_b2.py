@@ -321,6 +321,9 @@ class AsdB2(Commissioned):
         self.settings_kept = False
         self.servo_enabled = False         # what we last commanded on SON
         self.connected = False
+        #: P3-04 holds ``options.comm_watchdog`` (``arm_watchdog``), not 0 (``connect``,
+        #: ``disarm_watchdog``): what ``verify`` expects to read back
+        self.watchdog_armed = False
 
     # -- register access ------------------------------------------------------------------
     async def _write(self, reg: Reg, raw: int) -> None:
@@ -367,6 +370,7 @@ class AsdB2(Commissioned):
         read-back differs.
         """
         self.forget_commissioning()
+        self.watchdog_armed = False
         code, meaning = await self.read_alarm()
         self.alarm_at_connect = code
         self.status_at_connect = await self._read(M.servo_status)
@@ -397,7 +401,8 @@ class AsdB2(Commissioned):
                 for di, function in di_functions(o)]
         return out + [(M.di_software_state, self._di_state(son=False)),
                       (M.di_software_mask, self.di_mask), (M.control_mode, o.control_mode),
-                      (M.comm_fault_mode, o.comm_fault_stop), (M.comm_watchdog, 0)]
+                      (M.comm_fault_mode, o.comm_fault_stop),
+                      (M.comm_watchdog, o.comm_watchdog if self.watchdog_armed else 0)]
 
     async def _check(self, reg: Reg, value: int) -> None:
         got = await self._read(reg)
@@ -412,12 +417,14 @@ class AsdB2(Commissioned):
         only when something polls it at least that often. Raises ``CommissioningError``
         when the read-back differs."""
         await self._write(M.comm_watchdog, self.options.comm_watchdog)
+        self.watchdog_armed = True
         await self._check(M.comm_watchdog, self.options.comm_watchdog)
 
     async def disarm_watchdog(self) -> None:
         """P3-04 = 0: the session ends cleanly, so the drive must not latch AL020 (comm time
         out) once the bench stops polling it. RAM only (P2-30 = 5 stays in force)."""
         await self._write(M.comm_watchdog, 0)
+        self.watchdog_armed = False
 
     async def servo_on(self) -> None:
         """SON=1 through P4-07 (SPD0=1 keeps P1-09 selected)."""

@@ -315,7 +315,9 @@ async def test_driver_sets_and_disarms_the_watchdog_at_p3_03_and_p3_04(bus_link)
         assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 0)   # disarmed at connect
         await drive.arm_watchdog()
         assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 5)
+        await drive.verify()          # a mid-session check expects the armed value back
         await drive.disarm_watchdog()
+        await drive.verify()
     assert (twin.holding[0x0306], twin.holding[0x0308]) == (1, 0)
 
 
