@@ -87,3 +87,31 @@ def test_a_failing_case_comes_back_as_an_error_row(tmp_path: Path) -> None:
     row = run_case(case, None, KEEP)
     assert row["outcome"] == "error" and "heave" in row["error"], row
     assert all(row[m] is None for m in KEEP)
+
+
+RAO_CASES = """
+name = "rao-tiny"
+[motion]
+duration_s = 40.0
+taper_s = 5.0
+prototype = true
+[factors]
+sea_states = [{ table = "box_barge", point_m = [40.0, 10.0, 3.0], heading_deg = 180, \
+hs_m = 2.0, tp_s = 9.0 }]
+[measurements]
+keep = ["lifting_end_deformation_mm"]
+"""
+
+
+@pytest.mark.timeout(300)
+def test_a_case_seen_through_an_rao_table_plays_and_measures_the_response() -> None:
+    """A sweep's RAO sea state: the case plays the deck point's motion (the case's waves
+    seed, similitude to model scale) on the simulated bench and its row has the measurement
+    and the heave response's statistics the report fits."""
+    from seabench.bench.sweep.manifest import expand
+    from seabench.bench.sweep.runner import run_case
+    [case] = expand(parse_sweep(RAO_CASES, source="rao.toml"))
+    row = run_case(case.model_dump(), None, ["lifting_end_deformation_mm"])
+    assert row["outcome"] == "completed", row
+    assert row["lifting_end_deformation_mm"] > 0
+    assert row["response_heave_sigma_mm"] > 1.0 and row["response_heave_upcrossings"] > 5

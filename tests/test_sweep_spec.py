@@ -363,3 +363,67 @@ def test_first_takes_whole_seed_blocks_in_a_stable_order():
     assert mf.first(cases, None) == cases and mf.first(cases, 0) == []
     with pytest.raises(ValueError):
         mf.first(cases, -1)
+
+
+# -- sea states seen through an RAO table ----------------------------------------------------
+RAO_SWEEP = """\
+name = "rao"
+[motion]
+duration_s = 30.0
+taper_s = 5.0
+prototype = true
+[factors]
+seeds = 2
+controller = ["fuzzy", "pid"]
+sea_states = [
+  { table = "box_barge", point_m = [40.0, 10.0, 3.0], heading_deg = 180, hs_m = 2.0, tp_s = 9.0 },
+  { table = "box_barge", point_m = [-40.0, 10.0, 3.0], heading_deg = 180, hs_m = 2.0, \
+tp_s = 9.0, name = "bow" },
+  { table = "barge_pair", body = "a", point_m = [0.0, -10.0, 3.0], heading_deg = 150, \
+hs_m = 1.5, tp_s = 10.0, \
+relative_to = { table = "barge_pair", body = "b", point_m = [0.0, 10.0, 3.0] } },
+]
+[measurements]
+keep = ["lifting_end_deformation_mm"]
+"""
+
+
+def test_an_rao_sea_state_is_swept_with_its_waves_seed_and_every_field_in_its_key():
+    spec = parse_sweep(RAO_SWEEP, "rao.toml")
+    aft, bow, pair = spec.sea_states
+    assert aft.slug == "rao-box_barge-h180-hs2-tp9" and bow.slug == "bow"
+    assert pair.slug == "rao-barge_pair-rel-h150-hs1.5-tp10"
+    assert aft.key != bow.key and "relative_to=barge_pair/b" in pair.key   # points differ
+    assert all(s.irregular for s in spec.sea_states)   # random: Gumbel fits per sea state
+    cases = mf.expand(spec)
+    assert len(cases) == 3 * 2 * 2 and len({c.id for c in cases}) == len(cases)
+    for case in cases:
+        rao = case.motion["rao"]
+        assert rao["seed"] == case.streams["waves"] and case.motion["prototype"] is True
+    # the controllers of one sea state and seed index see the same waves
+    by = {}
+    for c in cases:
+        by.setdefault((c.sea_state, c.seed_index), set()).add(c.motion["rao"]["seed"])
+    assert all(len(seeds) == 1 for seeds in by.values())
+    assert cases[0].motion["rao"]["point_m"] in ((40.0, 10.0, 3.0), [40.0, 10.0, 3.0])
+
+
+@pytest.mark.parametrize("edit, field, words", [
+    (('table = "box_barge", point', 'table = "../../etc/passwd", point'),
+     "factors.sea_states[0].table", ["should match pattern"]),
+    (("heading_deg = 180, hs_m = 2.0, tp_s = 9.0 }", "heading_deg = 400, hs_m = 2.0, tp_s = 9.0 }"),
+     "factors.sea_states[0].heading_deg", ["less than or equal to 360"]),
+    (("hs_m = 2.0, tp_s = 9.0 }", "hs_m = 2.0, tp_s = 9.0, seed = 4 }"),
+     "factors.sea_states[0].seed", ["wave seed"]),
+    ((', name = "bow" }', ' }'),
+     "factors.sea_states[1]", ["already another sea state's"]),
+])
+def test_a_bad_rao_sea_state_names_its_field(tmp_path, edit, field, words):
+    assert edit[0] in RAO_SWEEP
+    path = tmp_path / "rao.toml"
+    path.write_text(RAO_SWEEP.replace(edit[0], edit[1], 1), encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_sweep(path)
+    assert info.value.field == field, (info.value.field, str(info.value))
+    for w in words:
+        assert w in str(info.value), str(info.value)

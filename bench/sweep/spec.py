@@ -25,8 +25,11 @@ which factors vary between cases::
     [measurements]
     keep = ["lifting_end_deformation_mm", "max_compressive_stress_mpa"]
 
-The sea states come from exactly one place: ``[factors] sea_states`` (Table 7 preset names
-and explicit irregular seas), or ``[motion]``'s ``preset`` or ``irregular`` (one sea state),
+The sea states come from exactly one place: ``[factors] sea_states`` (Table 7 preset names,
+explicit irregular seas, and irregular seas seen at a deck point through a bundled RAO table:
+an item with a ``table``, as a motion spec's ``rao``, e.g. ``{ table = "barge_pair", body =
+"a", point_m = [40, 10, 3], relative_to = { table = "barge_pair", body = "b" }, heading_deg =
+150, hs_m = 2.0, tp_s = 9.0, prototype = true }``), or ``[motion]``'s ``preset`` or ``irregular`` (one sea state),
 or ``[motion] campaign`` (each step of that campaign is a sea state; ``[motion]``'s
 duration_s, taper_s, prototype and c_l override the steps' when given). An irregular sea gives
 no seed: each case's wave seed comes from its ``waves`` stream (``bench.sweep.seeds``).
@@ -52,8 +55,9 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Discriminator, Fiel
 
 from seabench.bench.config import (CAMPAIGN_NAME, LimitsConfig, LoopConfig, SimConfig, _line_of,
                                    find_campaign, read_toml)
-from seabench.bench.loop.motionspec import IrregularSpec, parse_spec, plan_motion
+from seabench.bench.loop.motionspec import IrregularSpec, RaoBodySpec, parse_spec, plan_motion
 from seabench.controllers import arm_config
+from seabench.controllers import rao as rao_tables
 from seabench.controllers import seastate as ss
 from seabench.drivers.errors import ConfigError
 
@@ -245,12 +249,43 @@ class SeaSpec(IrregularSpec):
         return f"{self.spectrum}-hs{self.hs_m:g}-tp{self.tp_s:g}{gamma}"
 
 
+class RaoSeaSpec(SeaSpec, RaoBodySpec):
+    """An irregular sea seen at a deck point through a bundled RAO table (a motion spec's
+    ``rao``: ``table``, ``body``, ``point_m``, ``offset_m``, ``heading_deg``, ``relative_to``),
+    without a seed (the case's ``waves`` stream gives it). Every field is part of its key, so
+    two deck points or headings are two sea states, each with waves of its own. RAO tables are
+    prototype scale: give ``prototype = true`` here or in ``[motion]``."""
+    model_config = _FORBID
+    table: str = Field(pattern=rao_tables.TABLE_NAME,
+                       description="name of a table in controllers/raos (no path)")
+    heading_deg: float = Field(180.0, ge=0, le=360)
+    relative_to: RaoBodySpec | None = None
+
+    @property
+    def key(self) -> str:
+        rel = self.relative_to
+        other = "" if rel is None else (f":relative_to={rel.table}/{rel.body}@"
+                                        f"{list(rel.point_m)}+{list(rel.offset_m)}")
+        return (f"rao:{self.table}/{self.body}@{list(self.point_m)}+{list(self.offset_m)}:"
+                f"heading_deg={self.heading_deg!r}{other}:" + super().key)
+
+    @property
+    def slug(self) -> str:
+        if self.name:
+            return self.name
+        rel = "" if self.relative_to is None else "-rel"
+        return f"rao-{self.table}{rel}-h{self.heading_deg:g}-hs{self.hs_m:g}-tp{self.tp_s:g}"
+
+
 def _sea_kind(value: Any) -> str:
-    return "<preset>" if isinstance(value, str) else "<sea>"
+    if isinstance(value, str):
+        return "<preset>"
+    return "<rao>" if isinstance(value, dict) and "table" in value else "<sea>"
 
 
 SeaItem = Annotated[Union[Annotated[PresetName, Tag("<preset>")],
-                          Annotated[SeaSpec, Tag("<sea>")]], Discriminator(_sea_kind)]
+                          Annotated[SeaSpec, Tag("<sea>")],
+                          Annotated[RaoSeaSpec, Tag("<rao>")]], Discriminator(_sea_kind)]
 ControllerName = Literal[CONTROLLERS]  # type: ignore[valid-type]
 
 
@@ -421,14 +456,16 @@ class SeaState:
 
     @property
     def irregular(self) -> bool:
-        return "irregular" in self.motion
+        """Whether the sea is random (an irregular sea, or one seen through an RAO table)."""
+        return "irregular" in self.motion or "rao" in self.motion
 
     def motion_for(self, waves_seed: int) -> dict:
         """The motion spec this sea's case plays with ``waves_seed``, validated by
         ``motionspec.parse_spec`` and dumped whole (no None), as the manifest keeps it."""
         data = json.loads(json.dumps(self.motion))   # a deep copy
-        if "irregular" in data:
-            data["irregular"]["seed"] = int(waves_seed)
+        for kind in ("irregular", "rao"):
+            if kind in data:
+                data[kind]["seed"] = int(waves_seed)
         return parse_spec(data).model_dump(exclude_none=True)
 
 
@@ -505,6 +542,10 @@ def _sea_from_item(i: int, item: str | SeaSpec, motion: MotionBase, loc: tuple) 
     what = _dotted(loc)
     if isinstance(item, str):
         return SeaState(i, item, item, {"preset": item, **_common(motion)}, loc, what)
+    if isinstance(item, RaoSeaSpec):
+        rao = item.model_dump(exclude={"name", "prototype"}, exclude_none=True)
+        return SeaState(i, item.key, item.slug, {"rao": rao, **_common(motion, item.prototype)},
+                        loc, what)
     irr = item.model_dump(include={"hs_m", "tp_s", "gamma", "spectrum"})
     return SeaState(i, item.key, item.slug, {"irregular": irr, **_common(motion, item.prototype)},
                     loc, what)
