@@ -30,3 +30,44 @@ def test_a_barge_deck_point_and_two_barges_relative_motion_play_on_the_simulated
                 f"rao {spec['rao'].get('table', 'box_barge')}")
             heave = run.metrics["fidelity"]["heave"]
             assert heave["rms_error_pct"] < 10.0, heave
+
+
+@pytest.mark.timeout(180)
+def test_bench_play_rao_plays_a_deck_point_relative_to_another_barge(tmp_path):
+    """``bench play --jonswap ... --rao TABLE/BODY@X,Y,Z --relative-to ...`` (prototype scale
+    implied) on the virtual-time simulated bench: parked again, the spec as given."""
+    import json
+    import subprocess
+    import sys
+    out = subprocess.run(
+        [sys.executable, "-m", "seabench", "play", "--jonswap", "2.0,10,3.3,1",
+         "--rao", "barge_pair/a@0,5,3", "--relative-to", "barge_pair/b@0,-5,3",
+         "--heading", "150", "--duration", "40", "--sim", "--fast", "--json",
+         "--runs-dir", str(tmp_path)], capture_output=True, text=True, timeout=170)
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads(out.stdout)
+    assert result["state"] == "parked"
+    assert result["fidelity"]["heave"]["rms_error_pct"] < 10.0
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--jonswap", "2,8,3.3,1", "--rao", "../../etc/passwd@1,2,3"], ["--rao", "TABLE[/BODY]@X,Y,Z"]),
+    (["--jonswap", "2,8,3.3,1", "--rao", "box_barge@1,2"], ["--rao", "X,Y,Z (m)"]),
+    (["--jonswap", "2,8,3.3,1", "--rao", "box_barge@1,2,3e4"], ["point_m.2", "1000"]),
+    (["--jonswap", "2,8,3.3,1", "--heading", "90"], ["go with --rao"]),
+    (["--jonswap", "2,8,3.3,1", "--rao", "box_barge@1,2,3", "--heading", "500"],
+     ["heading_deg", "360"]),
+])
+def test_bench_play_rao_arguments_are_checked_naming_the_option(argv, words):
+    import argparse
+
+    from seabench.bench.cli.play import _motion_args, spec_from_args
+    from seabench.bench.config import load_config
+    from seabench.drivers.errors import ConfigError
+    p = argparse.ArgumentParser()
+    _motion_args(p)
+    args = p.parse_args(argv)
+    with pytest.raises(ConfigError) as info:
+        spec_from_args(args, load_config())
+    for w in words:
+        assert w in str(info.value), str(info.value)

@@ -36,7 +36,7 @@ from seabench.drivers.errors import ConfigError
 from seabench.bench.config import load_config
 from seabench.bench.engine.client import find_engine, local_user
 from seabench.bench.engine.protocol import EngineLock
-from seabench.bench.loop.motionspec import (MotionSpec, PlannedMotion, parse_jonswap, parse_spec, plan_motion,
+from seabench.bench.loop.motionspec import (MotionSpec, PlannedMotion, parse_deck_point, parse_jonswap, parse_spec, plan_motion,
                          preflight, steady_window_problem)
 from seabench.bench.store.recording import RecordingError
 from seabench.bench.store.run_record import RunRecording, json_clean
@@ -48,6 +48,14 @@ def _motion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("preset", nargs="?", help="Table 7 preset: slight, moderate, rough")
     p.add_argument("--profile", help="CSV deck-motion time history (t_s, surge_mm, ..., yaw_deg)")
     p.add_argument("--jonswap", metavar="HS_M,TP_S,GAMMA,SEED", help="irregular sea")
+    p.add_argument("--rao", metavar="TABLE[/BODY]@X,Y,Z[+DX,DY]",
+                   help="play the --jonswap sea as the motion of this deck point of a bundled "
+                        "RAO table (x forward, y port, z up, m; +DX,DY: the barge's place in "
+                        "the sea); prototype scale, so it implies --prototype")
+    p.add_argument("--relative-to", metavar="TABLE[/BODY]@X,Y,Z[+DX,DY]",
+                   help="with --rao: relative to this point of a second barge (double ship)")
+    p.add_argument("--heading", type=float, metavar="DEG",
+                   help="with --rao: the direction the waves travel towards (180: head seas)")
     p.add_argument("--prototype", action="store_true", help="motion is prototype scale: convert by similitude")
     p.add_argument("--duration", type=float, help="seconds (default: the preset's, or 60 s)")
     p.add_argument("--cycles", type=float, help="whole cycles instead of a duration")
@@ -76,8 +84,18 @@ def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
             data["profile_csv"] = read_profile_text(args.profile, cfg.limits.max_profile_bytes)
         except MotionError as err:
             raise ConfigError(str(err)) from None
+    elif getattr(args, "rao", None):
+        data["prototype"] = True                # RAO tables are prototype scale
+        data["rao"] = {**parse_jonswap(args.jonswap), **parse_deck_point(args.rao, "--rao")}
+        if args.relative_to:
+            data["rao"]["relative_to"] = parse_deck_point(args.relative_to, "--relative-to")
+        if args.heading is not None:
+            data["rao"]["heading_deg"] = args.heading
     else:
         data["irregular"] = parse_jonswap(args.jonswap)
+    if not getattr(args, "rao", None) and (getattr(args, "relative_to", None)
+                                           or getattr(args, "heading", None) is not None):
+        raise ConfigError("--relative-to and --heading go with --rao TABLE@X,Y,Z and --jonswap")
     return parse_spec(data)
 
 

@@ -356,16 +356,48 @@ def parse_jonswap(text: str) -> dict:
     """``HS_M,TP_S,GAMMA,SEED`` -> an irregular spec dict."""
     parts = text.split(",")
     if len(parts) != 4:
-        raise ConfigError(f"--jonswap wants HS_M,TP_S,GAMMA,SEED (got {text!r})", field="--jonswap")
+        raise ConfigError(f"wants HS_M,TP_S,GAMMA,SEED (got {text!r})", field="--jonswap")
     try:
         hs, tp, gamma = (float(p) for p in parts[:3])
         seed = int(parts[3])
     except ValueError:
-        raise ConfigError(f"--jonswap {text!r}: numbers expected", field="--jonswap") from None
+        raise ConfigError(f"{text!r}: numbers expected", field="--jonswap") from None
     return {"hs_m": hs, "tp_s": tp, "gamma": gamma, "seed": seed}
+
+
+_DECK_POINT = re.compile(r"^(?P<table>[a-z][a-z0-9_]{0,63})(?:/(?P<body>[A-Za-z0-9_.-]{1,64}))?"
+                         r"@(?P<point>[^+@]+)(?:\+(?P<offset>[^+@]+))?$")
+
+
+def parse_deck_point(text: str, option: str = "--rao") -> dict:
+    """``TABLE[/BODY]@X,Y,Z[+DX,DY]`` -> an RAO body spec dict (``table``, ``body``,
+    ``point_m``, ``offset_m``), checked by ``RaoBodySpec``."""
+    m = _DECK_POINT.match(text.strip())
+    if m is None:
+        raise ConfigError(f"wants TABLE[/BODY]@X,Y,Z[+DX,DY], e.g. box_barge@40,10,3 or "
+                          f"barge_pair/a@0,-10,3 (got {text!r})", field=option)
+    try:
+        point = [float(v) for v in m["point"].split(",")]
+        offset = [float(v) for v in m["offset"].split(",")] if m["offset"] else [0.0, 0.0]
+    except ValueError:
+        raise ConfigError(f"{text!r}: numbers expected for the point and offset",
+                          field=option) from None
+    if len(point) != 3 or len(offset) != 2:
+        raise ConfigError(f"{text!r}: the point is X,Y,Z (m) and the offset DX,DY (m)",
+                          field=option)
+    out: dict[str, Any] = {"table": m["table"], "point_m": point, "offset_m": offset}
+    if m["body"]:
+        out["body"] = m["body"]
+    try:
+        return RaoBodySpec.model_validate(out).model_dump(exclude_none=True)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(map(str, first["loc"]))
+        raise ConfigError(f"{text!r}: {where}: {first['msg']}", field=option) from None
 
 
 __all__ = ["MotionSpec", "IrregularSpec", "RaoSpec", "RaoBodySpec", "RegularSpec",
            "PlannedMotion", "plan_motion",
-           "parse_spec", "plan_and_check", "profile_path", "parse_jonswap", "preflight",
+           "parse_spec", "plan_and_check", "profile_path", "parse_jonswap", "parse_deck_point",
+           "preflight",
            "steady_window_problem"]
