@@ -640,8 +640,9 @@ def summary_row(name: str, gum: ExtremeFit, gev: ExtremeFit, *, unit: str,
         row["ratio_mpm_gumbel_to_spectral"] = gum.mpm / s_mpm if s_mpm else None
         row["ratio_mpm_gev_to_spectral"] = gev.mpm / s_mpm if s_mpm else None
     if sim is not None and quantity_kind is not None:
+        scaled = to_prototype(gum, quantity_kind, sim=sim)
         row["prototype"] = {
-            "quantity": canonical_quantity(quantity_kind), "c_l": sim.c_l, "c_e": sim.c_e,
-            "gumbel": to_prototype(gum, quantity_kind, sim=sim).to_dict(),
+            "quantity": canonical_quantity(quantity_kind), "ratio": scaled.scale_ratio,
+            "c_l": sim.c_l, "c_e": sim.c_e, "gumbel": scaled.to_dict(),
             "gev": to_prototype(gev, quantity_kind, sim=sim).to_dict()}
     return row

@@ -14,14 +14,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from seabench.bench.engine.client import EngineClient
+from seabench.bench.engine.client import FINISH_MARGIN_S, EngineClient
 from seabench.bench.loop.safety import CommandRefused
 
 from .run import CampaignResult, Run
 
 Future = concurrent.futures.Future
-#: how long past a motion's planned length a play may take to be closed (taper out, metrics)
-FINISH_MARGIN_S = 120.0
 POLL_S = 0.2
 
 

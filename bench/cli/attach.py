@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from seabench.bench.config import load_config
-from seabench.bench.engine.client import EngineClient, find_engine, local_user
+from seabench.bench.engine.client import FINISH_MARGIN_S, EngineClient, find_engine, local_user
 from seabench.bench.engine.protocol import EngineError
 from seabench.bench.loop.safety import CommandRefused
 from seabench.bench.store.run_record import json_clean
@@ -263,8 +263,6 @@ def _num(v: Any) -> str:
 
 
 # -- bench play / bench run on a running engine -----------------------------------------------
-#: how long past a motion's planned length a submitted play may take (taper out, closing)
-FINISH_MARGIN_S = 120.0
 
 
 def wait_for_run(client: EngineClient, run_id: str, timeout_s: float) -> dict[str, Any]:

@@ -34,6 +34,9 @@ from .service_views import LatestValue
 
 #: a command's reply (a start's pre-flight takes up to a few seconds, a reset waits for drives)
 CALL_TIMEOUT_S = 30.0
+#: how long past a motion's planned length a submitted play may take to be closed (taper out,
+#: metrics, closing the recording): what the clients waiting for a run allow
+FINISH_MARGIN_S = 120.0
 
 
 def local_user() -> str:

@@ -41,15 +41,10 @@ def _unit(name: str) -> str:
     return _UNITS.get(name.rsplit("_", 1)[-1], "")
 
 
-def _prototype(name: str, fits: list, sim: Any) -> dict[str, Any] | None:
-    """The fits at prototype scale (Table 5 similitude, C_E from config/arm.toml), for a
-    model-scale length or stress; None for what similitude leaves alone or is already scaled."""
-    kind = _KINDS.get(name.rsplit("_", 1)[-1])
-    if kind is None or name.startswith("prototype_"):
-        return None
-    scaled = [extremes.to_prototype(f, kind, sim=sim) for f in fits]
-    return {"quantity": kind, "ratio": scaled[0].scale_ratio,
-            **{f.distribution: f.to_dict() for f in scaled}}
+def _kind(name: str) -> str | None:
+    """The similitude quantity a measurement scales as at prototype (``length``, ``stress``);
+    None for what similitude leaves alone or what is at prototype scale already."""
+    return None if name.startswith("prototype_") else _KINDS.get(name.rsplit("_", 1)[-1])
 
 
 def sweep_report(out_dir: Path, *, confidence: float = 0.90) -> dict[str, Any]:
@@ -84,9 +79,12 @@ def sweep_report(out_dir: Path, *, confidence: float = 0.90) -> dict[str, Any]:
                                            plots / _file_name(f"{sea}-{ctrl}-{name}.png"),
                                            quantity=name, unit=_unit(name),
                                            title=f"{sea}, {ctrl}: {name}")
-            g["measurements"][name] = {"gumbel": gum.to_dict(), "gev": gev.to_dict(),
-                                       "plot": str(png),
-                                       "prototype": _prototype(name, [gum, gev], sim)}
+            kind = _kind(name)
+            row = extremes.summary_row(name, gum, gev, unit=_unit(name),
+                                       sim=sim if kind else None, quantity_kind=kind)
+            row.setdefault("prototype", None)
+            row["plot"] = str(png)
+            g["measurements"][name] = row
         g["responses"] = {}
         for dof, unit in RESPONSES.items():
             name = f"response_{dof}_max_{unit}"
