@@ -82,7 +82,6 @@ class PtyBusServer:
         self._buf = b""
         self._t_first = self._t_last = 0.0
         self._flush_handle: asyncio.TimerHandle | None = None
-        self._heartbeat_handle: asyncio.TimerHandle | None = None
         self._beat_s = 0.0
 
     # -- lifecycle ----------------------------------------------------------------------
@@ -168,7 +167,7 @@ class PtyBusServer:
         if not select.select([self._master], [], [], 0)[0]:
             self.bus.heard_until_s = now
         assert self._loop is not None
-        self._heartbeat_handle = self._loop.call_later(HEARTBEAT_S, self._heartbeat)
+        self._loop.call_later(HEARTBEAT_S, self._heartbeat)
 
     def _on_readable(self) -> None:
         try:

@@ -29,8 +29,8 @@ The sea states come from exactly one place: ``[factors] sea_states`` (Table 7 pr
 explicit irregular seas, and irregular seas seen at a deck point through a bundled RAO table:
 an item with a ``table``, as a motion spec's ``rao``, e.g. ``{ table = "barge_pair", body =
 "a", point_m = [40, 10, 3], relative_to = { table = "barge_pair", body = "b" }, heading_deg =
-150, hs_m = 2.0, tp_s = 9.0, prototype = true }``), or ``[motion]``'s ``preset`` or ``irregular`` (one sea state),
-or ``[motion] campaign`` (each step of that campaign is a sea state; ``[motion]``'s
+150, hs_m = 2.0, tp_s = 9.0, prototype = true }``), or ``[motion]``'s ``preset`` or
+``irregular`` (one sea state), or ``[motion] campaign`` (each step of that campaign is a sea state; ``[motion]``'s
 duration_s, taper_s, prototype and c_l override the steps' when given). An irregular sea gives
 no seed: each case's wave seed comes from its ``waves`` stream (``bench.sweep.seeds``).
 Profiles are not swept (a recorded profile has no randomness; play it with ``bench run``).
