@@ -400,11 +400,17 @@ def test_an_rao_sea_state_is_swept_with_its_waves_seed_and_every_field_in_its_ke
     for case in cases:
         rao = case.motion["rao"]
         assert rao["seed"] == case.streams["waves"] and case.motion["prototype"] is True
-    # the controllers of one sea state and seed index see the same waves
+    # the controllers of one sea state and seed index see the same waves, and so do the two
+    # deck points of one sea (common random numbers); the pair's sea has waves of its own
     by = {}
     for c in cases:
         by.setdefault((c.sea_state, c.seed_index), set()).add(c.motion["rao"]["seed"])
     assert all(len(seeds) == 1 for seeds in by.values())
+    for k in range(2):
+        a, b, p = (by[(s.key, k)] for s in (aft, bow, pair))
+        assert a == b and a != p
+    streams = {(c.sea_state, c.seed_index): c.streams for c in cases}
+    assert streams[(aft.key, 0)] == streams[(bow.key, 0)] != streams[(aft.key, 1)]
     assert cases[0].motion["rao"]["point_m"] in ((40.0, 10.0, 3.0), [40.0, 10.0, 3.0])
 
 
@@ -427,3 +433,17 @@ def test_a_bad_rao_sea_state_names_its_field(tmp_path, edit, field, words):
     assert info.value.field == field, (info.value.field, str(info.value))
     for w in words:
         assert w in str(info.value), str(info.value)
+
+
+def test_motion_may_give_the_one_rao_sea_state():
+    text = ('name = "one"\n[motion]\nduration_s = 60.0\nprototype = true\n'
+            'rao = { table = "box_barge", point_m = [40.0, 10.0, 3.0], hs_m = 2.0, tp_s = 8.0 }\n'
+            '[factors]\nseeds = 3\n[measurements]\nkeep = ["lifting_end_deformation_mm"]\n')
+    spec = parse_sweep(text, "one.toml")
+    [sea] = spec.sea_states
+    assert sea.key.startswith("rao:box_barge/None@[40.0, 10.0, 3.0]")
+    assert len({c.motion["rao"]["seed"] for c in mf.expand(spec)}) == 3
+    with pytest.raises(ConfigError, match="give one of preset, irregular, rao, campaign") as info:
+        parse_sweep(text.replace("prototype = true\n", 'prototype = true\npreset = "rough"\n'),
+                    "one.toml")
+    assert info.value.field == "motion.rao"

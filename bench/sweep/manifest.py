@@ -144,7 +144,7 @@ def expand(spec: SweepSpec) -> list[Case]:
     seen: dict[str, Case] = {}
     for k in range(spec.factors.seeds):
         for sea in seas:
-            streams = case_streams(spec.root_seed, sea.key, k)
+            streams = case_streams(spec.root_seed, sea.streams_key, k)
             motion = sea.motion_for(streams["waves"])
             for ctrl in controllers:
                 for combo in combos:

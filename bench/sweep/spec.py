@@ -29,10 +29,11 @@ The sea states come from exactly one place: ``[factors] sea_states`` (Table 7 pr
 explicit irregular seas, and irregular seas seen at a deck point through a bundled RAO table:
 an item with a ``table``, as a motion spec's ``rao``, e.g. ``{ table = "barge_pair", body =
 "a", point_m = [40, 10, 3], relative_to = { table = "barge_pair", body = "b" }, heading_deg =
-150, hs_m = 2.0, tp_s = 9.0, prototype = true }``), or ``[motion]``'s ``preset`` or
-``irregular`` (one sea state), or ``[motion] campaign`` (each step of that campaign is a sea state; ``[motion]``'s
-duration_s, taper_s, prototype and c_l override the steps' when given). An irregular sea gives
-no seed: each case's wave seed comes from its ``waves`` stream (``bench.sweep.seeds``).
+150, hs_m = 2.0, tp_s = 9.0, prototype = true }``), or ``[motion]``'s ``preset``,
+``irregular`` or ``rao`` (one sea state), or ``[motion] campaign`` (each step of that campaign
+is a sea state; ``[motion]``'s duration_s, taper_s, prototype and c_l override the steps' when
+given). An irregular sea gives no seed: each case's wave seed comes from its ``waves`` stream
+(``bench.sweep.seeds``); the deck points and headings of one RAO sea share their streams.
 Profiles are not swept (a recorded profile has no randomness; play it with ``bench run``).
 
 Errors are ``ConfigError`` naming the file, the line where it can be found, the field path
@@ -253,8 +254,11 @@ class RaoSeaSpec(SeaSpec, RaoBodySpec):
     """An irregular sea seen at a deck point through a bundled RAO table (a motion spec's
     ``rao``: ``table``, ``body``, ``point_m``, ``offset_m``, ``heading_deg``, ``relative_to``),
     without a seed (the case's ``waves`` stream gives it). Every field is part of its key, so
-    two deck points or headings are two sea states, each with waves of its own. RAO tables are
-    prototype scale: give ``prototype = true`` here or in ``[motion]``."""
+    two deck points or headings are two sea states; their random streams come from the sea
+    alone (``waves_key``: spectrum, Hs, Tp, γ), so the deck points and headings of one sea
+    see the same waves and bench noise, seed by seed, and differ only by what the points do
+    (common random numbers). RAO tables are prototype scale: give ``prototype = true`` here
+    or in ``[motion]``."""
     model_config = _FORBID
     table: str = Field(pattern=rao_tables.TABLE_NAME,
                        description="name of a table in controllers/raos (no path)")
@@ -268,6 +272,11 @@ class RaoSeaSpec(SeaSpec, RaoBodySpec):
                                         f"{list(rel.point_m)}+{list(rel.offset_m)}")
         return (f"rao:{self.table}/{self.body}@{list(self.point_m)}+{list(self.offset_m)}:"
                 f"heading_deg={self.heading_deg!r}{other}:" + super().key)
+
+    @property
+    def waves_key(self) -> str:
+        """What the case's random streams come from: the sea, not the point it is seen at."""
+        return "rao:" + super().key
 
     @property
     def slug(self) -> str:
@@ -289,11 +298,16 @@ SeaItem = Annotated[Union[Annotated[PresetName, Tag("<preset>")],
 ControllerName = Literal[CONTROLLERS]  # type: ignore[valid-type]
 
 
+#: the ``[motion]`` keys that give the one sea state of a sweep (or a campaign's steps)
+_MOTION_SEAS = ("preset", "irregular", "rao", "campaign")
+
+
 class MotionBase(BaseModel):
     """``[motion]``: what every case plays, but the sea state (or one sea state)."""
     model_config = _FORBID
     preset: PresetName | None = None
     irregular: SeaSpec | None = None
+    rao: RaoSeaSpec | None = None
     campaign: str | None = Field(None, pattern=CAMPAIGN_NAME.pattern)
     duration_s: float | None = Field(None, gt=0, le=48 * 3600)
     taper_s: float | None = Field(None, ge=0, le=120)
@@ -302,9 +316,9 @@ class MotionBase(BaseModel):
 
     @model_validator(mode="after")
     def _one(self) -> "MotionBase":
-        given = [k for k in ("preset", "irregular", "campaign") if getattr(self, k) is not None]
+        given = [k for k in _MOTION_SEAS if getattr(self, k) is not None]
         if len(given) > 1:
-            raise _At((given[1],), f"give one of preset, irregular, campaign (got "
+            raise _At((given[1],), f"give one of preset, irregular, rao, campaign (got "
                                    f"{' and '.join(given)})")
         if (self.duration_s is not None and self.taper_s is not None
                 and 2 * self.taper_s > self.duration_s):
@@ -446,13 +460,20 @@ class SeaState:
     """One sea state of the sweep, resolved: ``key`` gives its randomness (``seeds``), ``slug``
     its part of the case ids, ``motion`` the motion spec every case of it plays (without the
     wave seed), ``loc`` the field of the file that gives it and ``what`` how messages name it
-    (``factors.sea_states[1]``, ``campaign table7 step rough``)."""
+    (``factors.sea_states[1]``, ``campaign table7 step rough``); ``waves_key``, when not
+    empty, gives the randomness instead of ``key`` (the RAO seas' common waves)."""
     index: int
     key: str
     slug: str
     motion: dict = field(compare=False)
     loc: tuple = ()
     what: str = ""
+    waves_key: str = ""
+
+    @property
+    def streams_key(self) -> str:
+        """The sea-state words of the case's random streams (``seeds.case_streams``)."""
+        return self.waves_key or self.key
 
     @property
     def irregular(self) -> bool:
@@ -487,13 +508,13 @@ class SweepSpec(BaseModel):
     @model_validator(mode="after")
     def _cross(self) -> "SweepSpec":
         m = self.motion
-        sources = [f"motion.{k}" for k in ("preset", "irregular", "campaign")
+        sources = [f"motion.{k}" for k in _MOTION_SEAS
                    if getattr(m, k) is not None]
         if self.factors.sea_states is not None:
             sources.append("factors.sea_states")
         if not sources:
             raise _At(("factors", "sea_states"), "no sea state: give [factors] sea_states, or "
-                      "[motion] preset, irregular or campaign")
+                      "[motion] preset, irregular, rao or campaign")
         if len(sources) > 1:
             loc = tuple(sources[1].split("."))
             raise _At(loc, f"give the sea states in one place (got {' and '.join(sources)})")
@@ -545,7 +566,7 @@ def _sea_from_item(i: int, item: str | SeaSpec, motion: MotionBase, loc: tuple) 
     if isinstance(item, RaoSeaSpec):
         rao = item.model_dump(exclude={"name", "prototype"}, exclude_none=True)
         return SeaState(i, item.key, item.slug, {"rao": rao, **_common(motion, item.prototype)},
-                        loc, what)
+                        loc, what, waves_key=item.waves_key)
     irr = item.model_dump(include={"hs_m", "tp_s", "gamma", "spectrum"})
     return SeaState(i, item.key, item.slug, {"irregular": irr, **_common(motion, item.prototype)},
                     loc, what)
@@ -580,6 +601,8 @@ def _resolve(spec: SweepSpec, campaigns_dir: str | Path) -> list[SeaState]:
         return [_sea_from_item(0, m.preset, m, ("motion", "preset"))]
     if m.irregular is not None:
         return [_sea_from_item(0, m.irregular, m, ("motion", "irregular"))]
+    if m.rao is not None:
+        return [_sea_from_item(0, m.rao, m, ("motion", "rao"))]
     return [_sea_from_item(i, item, m, ("factors", "sea_states", i))
             for i, item in enumerate(spec.factors.sea_states or [])]
 
