@@ -113,5 +113,6 @@ def test_a_case_seen_through_an_rao_table_plays_and_measures_the_response() -> N
     [case] = expand(parse_sweep(RAO_CASES, source="rao.toml"))
     row = run_case(case.model_dump(), None, ["lifting_end_deformation_mm"])
     assert row["outcome"] == "completed", row
+    assert row["sea"] == "rao-box_barge-h180-hs2-tp9"    # the report's name for its group
     assert row["lifting_end_deformation_mm"] > 0
     assert row["response_heave_sigma_mm"] > 1.0 and row["response_heave_upcrossings"] > 5

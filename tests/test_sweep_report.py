@@ -38,7 +38,7 @@ def test_the_report_fits_scales_and_checks_against_the_spectral_estimate(tmp_pat
         # a Gaussian narrow-band response: its maximum over N cycles is Rayleigh-extreme
         peaks = sigma * np.sqrt(-2 * np.log(rng.uniform(size=n_up)))
         mark_done(tmp_path, c, {
-            "outcome": "completed", "factor_sea_state": c.sea_state,
+            "outcome": "completed", "factor_sea_state": c.sea_state, "sea": c.sea,
             "factor_controller": c.factors["controller"],
             "max_tensile_stress_mpa": float(rng.gumbel(9.0, 0.4)),
             "lifting_end_deformation_mm": float(rng.gumbel(20.0, 1.0)),
@@ -49,6 +49,9 @@ def test_the_report_fits_scales_and_checks_against_the_spectral_estimate(tmp_pat
     rep = sweep_report(tmp_path)
     assert rep["completed"] == 40 and len(rep["groups"]) == 1
     g = rep["groups"][0]
+    # the group and its plots by the sea's name; its key stays beside it
+    assert g["name"] == "rough" and g["sea_state"].startswith("jonswap:hs_m=3.0")
+    assert Path(g["measurements"]["max_tensile_stress_mpa"]["plot"]).name.startswith("rough-")
     stress = g["measurements"]["max_tensile_stress_mpa"]
     assert stress["gumbel"]["mpm"] == pytest.approx(9.0, abs=0.3)
     lo, hi = stress["gumbel"]["intervals"]["mpm"]

@@ -112,7 +112,9 @@ def _main_report(argv: list[str]) -> int:
         print(json.dumps(report, indent=2))
         return 0
     for g in report["groups"]:
-        print(f"{g['sea_state']} / {g['controller']}: {g['cases']} completed cases")
+        what = g.get("name") or g["sea_state"]
+        print(f"{what} / {g['controller']}: {g['cases']} completed cases"
+              + (f" (sea state {g['sea_state']})" if what != g["sea_state"] else ""))
         for name, m in g["measurements"].items():
             if "error" in m:
                 print(f"  {name}: {m['error']}")

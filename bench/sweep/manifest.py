@@ -75,6 +75,9 @@ class Case(BaseModel):
     streams: dict[str, int]
     motion: dict[str, Any]
     digest: str
+    #: the sea state's name (its slug: a preset, an irregular sea's, an RAO sea's ``name``),
+    #: for reports; not part of the id or the digest ("" in manifests written before it)
+    sea: str = ""
 
     @property
     def sea_state(self) -> str:
@@ -125,7 +128,7 @@ def make_case(sea_slug: str, factors: dict[str, Any], streams: dict[str, int],
     digest = hashlib.sha256(_canonical({"factors": factors, "streams": streams,
                                         "motion": motion}).encode()).hexdigest()[:16]
     return Case(id=case_id(slug, factors), slug=slug, factors=factors, streams=streams,
-                motion=motion, digest=digest)
+                motion=motion, digest=digest, sea=sea_slug)
 
 
 def expand(spec: SweepSpec) -> list[Case]:

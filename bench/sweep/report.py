@@ -63,8 +63,9 @@ def sweep_report(out_dir: Path, *, confidence: float = 0.90) -> dict[str, Any]:
     out: dict[str, Any] = {"sweep": m.header.get("sweep"), "cases": len(m.cases),
                            "completed": len(rows), "confidence": confidence, "groups": []}
     for (sea, ctrl), rs in sorted(groups.items()):
-        g: dict[str, Any] = {"sea_state": sea, "controller": ctrl, "cases": len(rs),
-                             "measurements": {}}
+        label = str(rs[0].get("sea") or sea)   # the sea's name (rows before it: its key)
+        g: dict[str, Any] = {"sea_state": sea, "name": label, "controller": ctrl,
+                             "cases": len(rs), "measurements": {}}
         for name in keep:
             values = np.array([r.get(name) if r.get(name) is not None else np.nan for r in rs],
                               dtype=float)
@@ -76,9 +77,9 @@ def sweep_report(out_dir: Path, *, confidence: float = 0.90) -> dict[str, Any]:
                 continue
             plots.mkdir(parents=True, exist_ok=True)
             png = extremes.plot_exceedance([gum, gev], values,
-                                           plots / _file_name(f"{sea}-{ctrl}-{name}.png"),
+                                           plots / _file_name(f"{label}-{ctrl}-{name}.png"),
                                            quantity=name, unit=_unit(name),
-                                           title=f"{sea}, {ctrl}: {name}")
+                                           title=f"{label}, {ctrl}: {name}")
             kind = _kind(name)
             row = extremes.summary_row(name, gum, gev, unit=_unit(name),
                                        sim=sim if kind else None, quantity_kind=kind)
@@ -108,8 +109,8 @@ def sweep_report(out_dir: Path, *, confidence: float = 0.90) -> dict[str, Any]:
                 continue
             plots.mkdir(parents=True, exist_ok=True)
             row["plot"] = str(extremes.plot_exceedance(
-                fits, maxima, plots / _file_name(f"{sea}-{ctrl}-{name}.png"), quantity=name,
-                unit=unit, spectral=row["spectral"]["mpm"], title=f"{sea}, {ctrl}: {name}"))
+                fits, maxima, plots / _file_name(f"{label}-{ctrl}-{name}.png"), quantity=name,
+                unit=unit, spectral=row["spectral"]["mpm"], title=f"{label}, {ctrl}: {name}"))
             if unit == "mm":   # the platform's excursion at prototype scale
                 c = sim.ratio("length")
                 row["prototype"] = {"quantity": "length", "ratio": c,

@@ -133,7 +133,7 @@ def apply_factors(cfg: Any, factors: dict[str, Any], streams: dict[str, int]) ->
 
 
 def _base_row(case: Case, keep: list[str]) -> dict[str, Any]:
-    return {"case_id": case.id, "slug": case.slug, "digest": case.digest,
+    return {"case_id": case.id, "slug": case.slug, "sea": case.sea, "digest": case.digest,
             **{f"factor_{k.replace('.', '_')}": v for k, v in case.factors.items()},
             **{f"seed_{k}": v for k, v in case.streams.items()},
             **{m: None for m in keep},
