@@ -84,7 +84,7 @@ def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
             data["profile_csv"] = read_profile_text(args.profile, cfg.limits.max_profile_bytes)
         except MotionError as err:
             raise ConfigError(str(err)) from None
-    elif getattr(args, "rao", None):
+    elif args.rao:
         data["prototype"] = True                # RAO tables are prototype scale
         data["rao"] = {**parse_jonswap(args.jonswap), **parse_deck_point(args.rao, "--rao")}
         if args.relative_to:
@@ -93,8 +93,7 @@ def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
             data["rao"]["heading_deg"] = args.heading
     else:
         data["irregular"] = parse_jonswap(args.jonswap)
-    if not getattr(args, "rao", None) and (getattr(args, "relative_to", None)
-                                           or getattr(args, "heading", None) is not None):
+    if not args.rao and (args.relative_to or args.heading is not None):
         raise ConfigError("--relative-to and --heading go with --rao TABLE@X,Y,Z and --jonswap")
     return parse_spec(data)
 

@@ -365,7 +365,8 @@ def parse_jonswap(text: str) -> dict:
     return {"hs_m": hs, "tp_s": tp, "gamma": gamma, "seed": seed}
 
 
-_DECK_POINT = re.compile(r"^(?P<table>[a-z][a-z0-9_]{0,63})(?:/(?P<body>[A-Za-z0-9_.-]{1,64}))?"
+_DECK_POINT = re.compile(rf"^(?P<table>{rao_tables.TABLE_NAME.strip('^$')})"
+                         rf"(?:/(?P<body>{rao_tables.BODY_NAME}))?"
                          r"@(?P<point>[^+@]+)(?:\+(?P<offset>[^+@]+))?$")
 
 
