@@ -71,3 +71,22 @@ def test_bench_play_rao_arguments_are_checked_naming_the_option(argv, words):
         spec_from_args(args, load_config())
     for w in words:
         assert w in str(info.value), str(info.value)
+
+
+def test_bench_play_drive_refuses_an_rao_point_as_it_refuses_every_motion_option():
+    """``--drive RUN_ID`` plays the stored target: a stray ``--rao`` is refused, not ignored."""
+    import argparse
+
+    from seabench.bench.cli.identify import iteration_inputs
+    from seabench.bench.cli.play import _motion_args
+    from seabench.bench.config import load_config
+    from seabench.drivers.errors import ConfigError
+    p = argparse.ArgumentParser()
+    _motion_args(p)
+    p.add_argument("--iterate", type=int, default=0)
+    p.add_argument("--drive")
+    p.add_argument("--frf")
+    p.add_argument("--runs-dir")
+    args = p.parse_args(["--drive", "20261221-000000-x", "--rao", "box_barge@1,2,3"])
+    with pytest.raises(ConfigError, match="give no motion"):
+        iteration_inputs(args, load_config())

@@ -193,8 +193,9 @@ def iteration_inputs(args: argparse.Namespace, cfg: BenchConfig) -> tuple[Motion
     stored: dict[str, Any] = {}
     spec = None if args.drive else spec_from_args(args, cfg)
     if args.drive:
-        given = [x for x in (args.preset, args.profile, args.jonswap, args.duration,
-                             args.cycles, args.taper) if x is not None]
+        given = [x for x in (args.preset, args.profile, args.jonswap, args.rao,
+                             args.relative_to, args.heading, args.duration, args.cycles,
+                             args.taper) if x is not None]
         if given or args.prototype:
             raise ConfigError("--drive RUN_ID plays against the target stored with the run: "
                               "give no motion, duration or taper", field="--drive")
