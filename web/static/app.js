@@ -74,15 +74,21 @@ async function login(token) {
   await refreshStatus();
 }
 
+// The release is sent with the lease still in its headers (``api`` reads them at the call),
+// and kept alive should the page be going away; it resolves once the server has answered.
 function releaseControl() {
-  if (ui.leaseId) api("/api/control/release", { method: "POST", quiet: true, keepalive: true }).catch(() => {});
+  const done = ui.leaseId
+    ? api("/api/control/release", { method: "POST", quiet: true, keepalive: true }).catch(() => {})
+    : Promise.resolve();
   ui.leaseId = null;
+  return done;
 }
 
-function logout() {
-  releaseControl();
+// Logged out only once control is released: another screen may take it at once.
+async function logout() {
+  await releaseControl();
   ui.token = ""; store.removeItem("seabench.token");
-  refreshStatus();
+  await refreshStatus();
 }
 
 function lostControl(why) {
