@@ -99,8 +99,8 @@ class DynamicLegs:
 
     State and inputs are one vector ``[theta, w, z, T, w_ref, T_ext]`` (n each: motor angle
     rad, speed rad/s, speed-error integral rad, torque N·m; the ramped command rad/s and the
-    held external torque N·m), so each quantity is a slice of it and one step of every leg's
-    linear part is one product with a block-diagonal matrix."""
+    held external torque N·m), so each quantity is a slice of it; ``advance`` steps each leg
+    on plain floats."""
 
     def __init__(self, params: DynamicParams, lead_m: np.ndarray, h: float | None = None):
         self.p = p = params
@@ -109,28 +109,25 @@ class DynamicLegs:
         self.r = np.asarray(lead_m, dtype=float) / (2 * math.pi)   # m of travel per rad
         self.j_motor = p.motor_inertia_kg_m2 + p.screw_inertia_kg_m2
         self.t_max = p.torque_limit_pct / 100 * p.rated_torque_nm
-        self._t_max2 = self.t_max ** 2
         self.t_coulomb = p.coulomb_torque_nm
         self.t_static = p.coulomb_torque_nm * p.stribeck_ratio
         self.t_stribeck = self.t_static - self.t_coulomb
         self.inv_w_stribeck = np.abs(self.r) / (p.stribeck_speed_mm_s * 1e-3)
         self.half_gap_m = p.backlash_mm * 1e-3 / 2
-        self._half_gap, self._minus_half_gap = self.half_gap_m, -self.half_gap_m
         #: the load, the backlash and the deflection are evaluated every block of this many
         #: steps (``LOAD_EVERY_S``)
         self._block_steps = max(1, int(LOAD_EVERY_S / self.h + 1e-9))
         self._block_step = 0
-        self._r_per_block = self.r / (self._block_steps * self.h)
         self.k_n_m = p.axial_stiffness_n_per_um * 1e6
         self.xu = np.zeros(6 * n)
         self.gap_m = np.zeros(n)          # rod minus nut, within ±half the backlash
         self.accel = np.zeros(n)          # leg accelerations over the last block (m/s^2)
         self._rpm_cmd: tuple[float, ...] = (0.0,) * n
-        self._w_cmd = np.zeros(n)
-        self._ramping = False
+        self._w_cmd = [0.0] * n
         # the load, refreshed by set_load
         self.m_reflected = np.zeros(n)
         self.coupling = np.zeros((n, n))
+        self._m_reflected, self._coupling = [0.0] * n, [[0.0] * n for _ in range(n)]
         self.f_static = np.zeros(n)
         self.force_n = np.zeros(n)
         self.j_hat: np.ndarray | None = None
@@ -153,6 +150,7 @@ class DynamicLegs:
         static forces (N, positive pushing the top) the legs carry."""
         self.m_reflected = np.diag(leg_mass).copy()
         self.coupling = leg_mass - np.diag(self.m_reflected)
+        self._m_reflected, self._coupling = self.m_reflected.tolist(), self.coupling.tolist()
         self.f_static = f_static
         if self.j_hat is None:   # P1-37 set at commissioning, at the first (neutral) load
             self.j_hat = self._inertia()
@@ -191,22 +189,15 @@ class DynamicLegs:
         e[:, 3, :] *= scale[:, None]                # back to N·m
         e[:, :, 3] /= scale[:, None]
         e[:, :, 5] /= scale[:, None]
-        # block-diagonal over the legs, in the vector's quantity-major order
-        legs = np.arange(n)
-        self._step_matrix = np.zeros((4 * n, 6 * n))
-        for i in range(4):
-            for k in range(6):
-                self._step_matrix[i * n + legs, k * n + legs] = e[:, i, k]
-        self._gamma_t = self._step_matrix[:, 5 * n:].copy()   # response to a held torque
-        self._g = e[:, 1, 5].copy()                 # its effect on the speed (rad/s per N·m)
-        self._inv_g = 1.0 / self._g
-        ones = np.ones(n)
-        self._t_coulomb, self._t_stribeck = ones * self.t_coulomb, ones * self.t_stribeck
-        self._t_static, self._minus_t_static = ones * self.t_static, -ones * self.t_static
-        self._exponent, self._minus_one = ones * p.stribeck_exponent, -ones
-        self._driving, self._driven = ones / p.screw_efficiency, ones * p.screw_efficiency
+        # each leg's step as plain floats: rows theta, w, z, T of [w, z, T, w_ref, T_ext]
+        # (nothing but theta itself moves theta's column); the last column, the response to
+        # a held torque, is also how the friction torque acts over the step
+        self._coef = [tuple(tuple(row) for row in leg) for leg in e[:, :4, 1:].tolist()]
+        self._g = e[:, 1, 5].copy()                 # a held torque's effect on the speed
         self._square_exponent = p.stribeck_exponent == 2.0
-        self._minus_inv_w2 = -self.inv_w_stribeck ** 2
+        self._friction = list(zip(self._g.tolist(), (1.0 / self._g).tolist(),
+                                  (-self.inv_w_stribeck ** 2).tolist(),
+                                  self.inv_w_stribeck.tolist(), self.r.tolist()))
 
     def advance(self, steps: int, rpm_cmd: Sequence[float], on: Sequence[bool],
                 accel_max: float) -> None:
@@ -217,30 +208,89 @@ class DynamicLegs:
         losses add to the torque while the motor drives the load, subtract when driven), the
         backlash and the deflection are evaluated every ``LOAD_EVERY_S`` (the load from the
         legs' accelerations over the block of steps before), on a schedule of their own: the
-        result does not depend on how the steps are cut into calls."""
+        result does not depend on how the steps are cut into calls.
+
+        Within a block the legs do not interact, so each leg runs its steps on plain floats,
+        one after the other: on six values numpy's per-call overhead was the whole cost (the
+        same steps as one vector per step took twice as long)."""
         n, xu = self.n, self.xu
         rpm_cmd = tuple(rpm_cmd)
         if rpm_cmd != self._rpm_cmd:
             self._rpm_cmd = rpm_cmd
-            self._w_cmd = np.array(rpm_cmd) * (2 * math.pi / 60)
-            self._ramping = True
+            self._w_cmd = [v * (2 * math.pi / 60) for v in rpm_cmd]
         if not any(on):                 # every brake holds: nothing moves, the loops reset
             xu[n:5 * n] = 0.0
             self.accel = np.zeros(n)
             self.force_n = self.f_static.copy()
             self._block_step = 0
             return
-        on_array = None if all(on) else np.array(on, dtype=bool)
+        if steps <= 0:
+            return
         lim = accel_max * self.h
-        for _ in range(steps):
+        self._accel, self._gap = self.accel.tolist(), self.gap_m.tolist()
+        self._force_n = self.force_n.tolist()
+        state = xu.tolist()
+        th, w, z, tq, wr, te = (state[k * n:(k + 1) * n] for k in range(6))
+        w_cmd, coef, friction = self._w_cmd, self._coef, self._friction
+        t_c, t_s, t_static, t_max = self.t_coulomb, self.t_stribeck, self.t_static, self.t_max
+        square, exponent = self._square_exponent, self.p.stribeck_exponent
+        block_steps = self._block_steps
+        exp = math.exp
+        while steps:
             if self._block_step == 0:
-                self._start_block()
-            if self._ramping:
-                self._ramp(lim)
-            self._step(on_array)
-            self._block_step += 1
-            if self._block_step == self._block_steps:
-                self._end_block()
+                self._start_block(th, w, te)
+            k = min(steps, block_steps - self._block_step)
+            for i in range(n):
+                if not on[i]:           # servo off: the brake holds, the loop resets
+                    w[i] = z[i] = tq[i] = wr[i] = 0.0
+                    continue
+                ((a1, a2, a3, a4, a5), (b1, b2, b3, b4, b5), (c1, c2, c3, c4, c5),
+                 (d1, d2, d3, d4, d5)) = coef[i]
+                g, inv_g, minus_inv_w2, inv_ws, _ = friction[i]
+                x0, x1, x2, x3, u, t_ext, u_cmd = th[i], w[i], z[i], tq[i], wr[i], te[i], w_cmd[i]
+                for _ in range(k):
+                    if u != u_cmd:      # the drive's ramp towards the command
+                        du = u_cmd - u
+                        u += lim if du > lim else (-lim if du < -lim else du)
+                    w0, z0 = x1, x2
+                    x0 += a1 * w0 + a2 * z0 + a3 * x3 + a4 * u + a5 * t_ext
+                    x1 = b1 * w0 + b2 * z0 + b3 * x3 + b4 * u + b5 * t_ext
+                    x2 = c1 * w0 + c2 * z0 + c3 * x3 + c4 * u + c5 * t_ext
+                    x3 = d1 * w0 + d2 * z0 + d3 * x3 + d4 * u + d5 * t_ext
+                    # friction (Karnopp, over the step): a moving leg that stays moving
+                    # feels the Stribeck curve against its speed; otherwise friction takes
+                    # whatever torque would hold it still, up to the static friction, and a
+                    # leg pushed harder breaks away
+                    magnitude = t_c + t_s * (exp(w0 * w0 * minus_inv_w2) if square else
+                                             exp(-(abs(w0) * inv_ws) ** exponent))
+                    if w0 > 0.0 and x1 > g * magnitude:
+                        t_f = magnitude
+                    elif w0 < 0.0 and -x1 > g * magnitude:
+                        t_f = -magnitude
+                    else:
+                        t_f = x1 * inv_g
+                        if t_f > t_static:
+                            t_f = t_static
+                        elif t_f < -t_static:
+                            t_f = -t_static
+                        else:           # held: at rest, not at a rounding error from it
+                            x1 = b5 * t_f
+                    x0 -= a5 * t_f
+                    x1 -= b5 * t_f
+                    x2 -= c5 * t_f
+                    x3 -= d5 * t_f
+                    if x3 > t_max or x3 < -t_max:   # torque limit: the integrator holds
+                        x3 = t_max if x3 > 0 else -t_max
+                        x2 = z0
+                th[i], w[i], z[i], tq[i], wr[i] = x0, x1, x2, x3, u
+            self._block_step += k
+            steps -= k
+            if self._block_step == block_steps:
+                self._end_block(th, w)
+        xu[:] = th + w + z + tq + wr + te
+        self.accel = np.array(self._accel)
+        self.gap_m = np.array(self._gap)
+        self.force_n = np.array(self._force_n)
 
     def adopt(self, moved: np.ndarray, theta_rad: np.ndarray) -> None:
         """Motors ``moved`` (mask) were put at ``theta_rad`` from outside (an end stop, a
@@ -248,72 +298,34 @@ class DynamicLegs:
         self.theta[moved] = theta_rad[moved]
         self.w[moved] = 0.0
         if self._block_step:
-            self._theta0[moved] = theta_rad[moved]
-            self._w0[moved] = 0.0
+            for i in np.flatnonzero(moved).tolist():
+                self._theta0[i] = float(theta_rad[i])
+                self._w0[i] = 0.0
 
-    def _start_block(self) -> None:
-        """The load torque held over the next block of steps (``T_ext``)."""
-        n, xu = self.n, self.xu
-        self._force = force = self.f_static + self.coupling @ self.accel
-        t_load = self.r * force
-        t_load *= np.where(t_load * xu[n:2 * n] > 0, self._driving, self._driven)
-        np.negative(t_load, out=xu[5 * n:])
-        self._theta0, self._w0 = xu[:n].copy(), xu[n:2 * n].copy()
+    def _start_block(self, th: list[float], w: list[float], te: list[float]) -> None:
+        """The load torque held over the next block of steps (``T_ext``, into ``te``)."""
+        accel = self._accel
+        self._force = force = [f + sum(c * a for c, a in zip(row, accel))
+                               for f, row in zip(self.f_static.tolist(), self._coupling)]
+        driving, driven = 1.0 / self.p.screw_efficiency, self.p.screw_efficiency
+        for i, (f, fr) in enumerate(zip(force, self._friction)):
+            t_load = fr[4] * f
+            te[i] = -t_load * (driving if t_load * w[i] > 0 else driven)
+        self._theta0, self._w0 = th[:], w[:]
 
-    def _end_block(self) -> None:
+    def _end_block(self, th: list[float], w: list[float]) -> None:
         """The accelerations over the block, the backlash and the force carried."""
-        n, xu = self.n, self.xu
         self._block_step = 0
-        self.accel = (xu[n:2 * n] - self._w0) * self._r_per_block
-        # backlash: the rod stays where it was until the nut has taken up the gap (the nut
-        # does not reverse within a block but at a standstill: micrometres in 4 ms)
-        self.gap_m = np.minimum(np.maximum(self.gap_m - (xu[:n] - self._theta0) * self.r,
-                                           self._minus_half_gap), self._half_gap)
-        self.force_n = self._force + self.m_reflected * self.accel
-
-    def _ramp(self, lim: float) -> None:
-        n = self.n
-        w_ref = self.xu[4 * n:5 * n]
-        w_ref += np.minimum(np.maximum(self._w_cmd - w_ref, -lim), lim)
-        self._ramping = not np.array_equal(w_ref, self._w_cmd)
-
-    def _step(self, on: np.ndarray | None) -> None:
-        """One step of ``h``; ``on``: the servo states, None when every servo is on."""
-        # (array constants and arithmetic instead of np.clip: on six values numpy's per-call
-        # overhead is the cost, and this runs 500 times per simulated second; plain floats
-        # leg by leg were no faster)
-        n, xu = self.n, self.xu
-        w0 = xu[n:2 * n]
-        x = self._step_matrix @ xu
-        # friction (Karnopp, over the step): a moving leg that stays moving feels the Stribeck
-        # curve against its speed; otherwise friction takes whatever torque would hold it
-        # still, up to the static friction, and a leg pushed harder breaks away
-        s0 = np.sign(w0)
-        if self._square_exponent:       # the default δ = 2: exp(-(|w|/w_s)^2) in two products
-            stribeck = np.exp(w0 * w0 * self._minus_inv_w2)
-        else:
-            stribeck = np.exp(self._minus_one * (np.abs(w0) * self.inv_w_stribeck)
-                              ** self._exponent)
-        # |friction| of a moving leg; it stays moving when s0·(w_free − g·s0·|T|) > 0, i.e.
-        # s0·w_free > g·|T| (s0 = ±1 makes the two exact equals; s0 = 0 is never moving)
-        magnitude = self._t_coulomb + self._t_stribeck * stribeck
-        w_free = x[n:2 * n]
-        t_hold = np.minimum(np.maximum(w_free * self._inv_g, self._minus_t_static),
-                            self._t_static)
-        x -= self._gamma_t @ np.where(s0 * w_free > self._g * magnitude, s0 * magnitude,
-                                      t_hold)
-        torque = x[3 * n:]
-        if torque @ torque > self._t_max2 and np.abs(torque).max() > self.t_max:
-            clipped = np.abs(torque) > self.t_max   # torque limit: the integrator holds
-            x[2 * n:3 * n][clipped] = xu[2 * n:3 * n][clipped]
-            np.clip(torque, -self.t_max, self.t_max, out=torque)
-        if on is not None:                      # servo off: the brake holds, the loop resets
-            off = ~on
-            for k in (1, 2, 3):
-                x[k * n:(k + 1) * n][off] = 0.0
-            x[:n][off] = xu[:n][off]
-            xu[4 * n:5 * n][off] = 0.0
-        xu[:4 * n] = x
+        half = self.half_gap_m
+        per_block = 1.0 / (self._block_steps * self.h)
+        for i, (fr, m) in enumerate(zip(self._friction, self._m_reflected)):
+            r = fr[4]
+            self._accel[i] = a = (w[i] - self._w0[i]) * r * per_block
+            # backlash: the rod stays where it was until the nut has taken up the gap (the
+            # nut does not reverse within a block but at a standstill: micrometres in 4 ms)
+            gap = self._gap[i] - (th[i] - self._theta0[i]) * r
+            self._gap[i] = half if gap > half else (-half if gap < -half else gap)
+            self._force_n[i] = self._force[i] + m * a
 
     def rod_offset_m(self) -> np.ndarray:
         """Rod minus nut position (m): the backlash gap and the axial deflection under load."""
