@@ -121,6 +121,35 @@ def test_servo_off_holds_the_leg():
     assert d.theta[0] == theta and d.w[0] == 0.0 and d.torque[0] == 0.0
 
 
+def test_a_servo_switched_on_again_ramps_to_the_command_it_still_has():
+    # the drive's ramp starts again from zero when the servo comes back on, and reaches the
+    # speed command the master left in place (it once stopped ramping for good when every
+    # other leg had arrived at its command)
+    d = legs(2, coulomb_torque_nm=0.0, stribeck_ratio=1.0)
+    rpm = [60 * 20.0 / (2 * math.pi)] * 2               # 20 rad/s on both
+    accel = 2000.0                                      # rad/s^2: 10 ms to 20 rad/s
+    for _ in range(100):
+        d.advance(1, rpm, [True, True], accel)
+    d.advance(1, rpm, [True, False], accel)             # leg 2's servo off for one step
+    assert d.w[1] == 0.0
+    for _ in range(200):
+        d.advance(1, rpm, [True, True], accel)
+    assert d.w[0] == pytest.approx(20.0, abs=1e-6)
+    assert d.w[1] == pytest.approx(20.0, abs=1e-6)
+
+
+def test_a_leg_held_by_friction_stands_exactly_still():
+    # below the static friction the leg is held at rest: its speed is zero, not a rounding
+    # error from it (the load's efficiency at rest was once picked by that error's sign)
+    t_s = DynamicParams().coulomb_torque_nm * DynamicParams().stribeck_ratio
+    for share in np.linspace(0.05, 0.95, 19):           # of the static friction
+        d = legs()
+        d.set_load(np.zeros((1, 1)), np.array([share * t_s * d.p.screw_efficiency / R]))
+        for _ in range(50):
+            d.advance(1, [0.0], [True], 1e9)
+            assert d.w[0] == 0.0, f"load {share:.0%} of the static friction"
+
+
 def test_static_leg_forces_balance_the_tops_weight():
     cfg = load_config()
     geom = kin.PlatformGeometry.from_config(cfg.platform)
