@@ -40,6 +40,7 @@ load cylinder's drive keeps the ideal first-order lag: only the legs are modelle
 from __future__ import annotations
 
 import math
+from operator import mul
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -129,6 +130,7 @@ class DynamicLegs:
         self.coupling = np.zeros((n, n))
         self._m_reflected, self._coupling = [0.0] * n, [[0.0] * n for _ in range(n)]
         self.f_static = np.zeros(n)
+        self._f_static = [0.0] * n
         self.force_n = np.zeros(n)
         self.j_hat: np.ndarray | None = None
         self._discretise()
@@ -152,6 +154,7 @@ class DynamicLegs:
         self.coupling = leg_mass - np.diag(self.m_reflected)
         self._m_reflected, self._coupling = self.m_reflected.tolist(), self.coupling.tolist()
         self.f_static = f_static
+        self._f_static = np.asarray(f_static, dtype=float).tolist()
         if self.j_hat is None:   # P1-37 set at commissioning, at the first (neutral) load
             self.j_hat = self._inertia()
         # the step matrices again only when an inertia moved by more than 0.5 % (the pose
@@ -305,8 +308,8 @@ class DynamicLegs:
     def _start_block(self, th: list[float], w: list[float], te: list[float]) -> None:
         """The load torque held over the next block of steps (``T_ext``, into ``te``)."""
         accel = self._accel
-        self._force = force = [f + sum(c * a for c, a in zip(row, accel))
-                               for f, row in zip(self.f_static.tolist(), self._coupling)]
+        self._force = force = [f + sum(map(mul, row, accel))
+                               for f, row in zip(self._f_static, self._coupling)]
         driving, driven = 1.0 / self.p.screw_efficiency, self.p.screw_efficiency
         for i, (f, fr) in enumerate(zip(force, self._friction)):
             t_load = fr[4] * f
@@ -383,8 +386,11 @@ def leg_load(jacobian: np.ndarray, euler_rate: np.ndarray, mass_kg: float,
     frame's: its rotation with the tilt is neglected (at Table 6's 10° it would add
     off-diagonal terms of (I_z − I_x)·sin·cos ≈ 0.03 kg·m² with the defaults)."""
     m_q = np.zeros((6, 6))
-    m_q[:3, :3] = mass_kg * np.eye(3)
-    m_q[3:, 3:] = euler_rate.T @ np.diag(inertia_kg_m2) @ euler_rate
+    m_q[_DIAGONAL3] = mass_kg
+    m_q[3:, 3:] = (euler_rate.T * inertia_kg_m2) @ euler_rate
     j_inv = np.linalg.inv(jacobian)
     q = np.concatenate([wrench[:3], euler_rate.T @ wrench[3:]])
     return j_inv.T @ m_q @ j_inv, -j_inv.T @ q
+
+
+_DIAGONAL3 = ([0, 1, 2], [0, 1, 2])
