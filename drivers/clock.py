@@ -10,6 +10,7 @@ pending the clock stands still, so a run does not depend on how fast the host's 
 from __future__ import annotations
 
 import asyncio
+import heapq
 import selectors
 from typing import Any, Coroutine, TypeVar
 
@@ -68,6 +69,38 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self._in_threads = 0
         self._selector = _VirtualSelector(self, self._selector)  # type: ignore[assignment]
 
+    def _run_once(self) -> None:
+        """One iteration, as the base loop's (drop cancelled timers at the head, poll, move
+        the due timers to the ready queue, run what was ready), without what virtual time
+        does not need: the clock is an attribute, no I/O means no event processing. Debug
+        mode and a heap mostly of cancelled timers take the base loop's path."""
+        sched = self._scheduled
+        if self._debug or (len(sched) > 100 and 2 * self._timer_cancelled_count > len(sched)):
+            super()._run_once()         # type: ignore[misc]
+            return
+        ready = self._ready
+        while sched and sched[0]._cancelled:
+            self._timer_cancelled_count -= 1
+            heapq.heappop(sched)._scheduled = False
+        if ready or self._stopping:
+            timeout: float | None = 0.0
+        elif sched:
+            timeout = max(0.0, sched[0]._when - self._now)
+        else:
+            timeout = None
+        events = self._selector.select(timeout)
+        if events:
+            self._process_events(events)
+        end = self._now + self._clock_resolution
+        while sched and sched[0]._when < end:
+            handle = heapq.heappop(sched)
+            handle._scheduled = False
+            ready.append(handle)
+        for _ in range(len(ready)):
+            handle = ready.popleft()
+            if not handle._cancelled:
+                handle._run()
+
     def run_in_executor(self, executor, func, *args):  # type: ignore[override]
         fut = super().run_in_executor(executor, func, *args)
         self._in_threads += 1
@@ -79,6 +112,31 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def time(self) -> float:
         return self._now
+
+    def sleep_until(self, deadline: float) -> "asyncio.Future[None] | None":
+        """The future a task awaits to sleep until ``deadline`` (None: no need to wait).
+
+        When nothing else could run before then (no callback ready, no timer due by then, no
+        thread working, no I/O but the self-pipe), the clock moves to ``deadline`` at once:
+        the sleep would only wake the same task at the same instant, two loop iterations
+        later. Otherwise a timer at ``deadline`` completes the future (what
+        ``asyncio.sleep`` does, without its wrapper)."""
+        if deadline <= self._now:
+            return None
+        if not self._ready and not self._in_threads:
+            sched = self._scheduled
+            if (not sched or sched[0]._when > deadline) and \
+                    len(self._selector._selector.get_map()) <= 1:
+                self._now = deadline
+                return None
+        fut = self.create_future()
+        fut._timer = self.call_at(deadline, _wake, fut)   # type: ignore[attr-defined]
+        return fut
+
+
+def _wake(fut: "asyncio.Future[None]") -> None:
+    if not fut.done():                  # (a cancelled sleep's timer may still fire)
+        fut.set_result(None)
 
 
 def is_virtual(loop: asyncio.AbstractEventLoop | None = None) -> bool:
@@ -101,7 +159,13 @@ async def sleep_until(deadline: float) -> None:
     if delay <= 0:
         return
     if is_virtual(loop):
-        await asyncio.sleep(delay)
+        fut = loop.sleep_until(deadline)  # type: ignore[attr-defined]
+        if fut is not None:
+            try:
+                await fut
+            except asyncio.CancelledError:
+                fut._timer.cancel()
+                raise
         return
     if delay > SPIN_S:
         await asyncio.sleep(delay - SPIN_S)
