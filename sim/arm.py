@@ -123,6 +123,20 @@ class ArmTwin:
                        "B": self._gauge(p.section_b_m, p.section_b_fibre)}
         self._tilt = p.tilt
         self._factors: dict[int, np.ndarray] = {}
+        # the readings as rows over the free DOFs: the lifting end's displacement, then each
+        # gauge's strain (µε; the clamped support's DOFs do not move relative to the deck)
+        self._readout = np.zeros((1 + len(self.gauges), len(f)))
+        self._readout[0, self._tip] = 1.0
+        self._gauge_row = {name: k for k, name in enumerate(self.gauges, start=1)}
+        for name, g in self.gauges.items():
+            row = np.zeros(2 * n)
+            row[g.dofs] = -1e6 * g.y_m * g.row
+            self._readout[self._gauge_row[name]] = row[f]
+        # the clamp's two rows of the full equations (``support_reaction``), on the free DOFs
+        rows = [s, s + 1]
+        c_full = self.alpha * mf + self.beta * kf
+        self._reaction_rows = np.hstack([mf[rows][:, f], kf[rows][:, f], c_full[rows][:, f]])
+        self._reaction_rz, self._reaction_rth = mf[rows] @ self.r_z, mf[rows] @ self.r_th
         self.reset()
 
     # -- set-up -----------------------------------------------------------------------------
@@ -214,11 +228,6 @@ class ArmTwin:
         self.t_s += dt
 
     # -- outputs ----------------------------------------------------------------------------
-    def _full(self, vec: np.ndarray) -> np.ndarray:
-        out = np.zeros(len(self.r_z))
-        out[self.free] = vec
-        return out
-
     @property
     def rigid_tip_m(self) -> float:
         """Vertical motion the deck alone gives the lifting end (heave + pitch lever), m."""
@@ -228,12 +237,13 @@ class ArmTwin:
     def laser_mm(self) -> float:
         """What a floor-mounted laser reads: lifting-end vertical displacement from its static
         neutral position, mm, positive up."""
-        return self._tip_mm(self.u, self.heave_m, self.pitch_rad)
+        return self._tip_mm(float(self.u[self._tip]), self.heave_m, self.pitch_rad)
 
-    def _tip_mm(self, u: np.ndarray, heave_m: float, pitch_rad: float) -> float:
-        """``laser_mm`` for displacements ``u`` on a base at ``heave_m``, ``pitch_rad``."""
+    def _tip_mm(self, tip_m: float, heave_m: float, pitch_rad: float) -> float:
+        """``laser_mm`` for the lifting end's displacement ``tip_m`` (relative to the deck)
+        on a base at ``heave_m``, ``pitch_rad``."""
         return 1e3 * (heave_m + self._lever_tip * pitch_rad
-                      + float(u[self._tip] - self._u_static[self._tip]))
+                      + (tip_m - self._u_static[self._tip]))
 
     @property
     def contact_force_n(self) -> float:
@@ -247,11 +257,7 @@ class ArmTwin:
     def strain_ue(self, section: str) -> float:
         """Bending strain at gauge ``"A"`` or ``"B"``, µε (ε = −y·w'', tension positive);
         KeyError for another name."""
-        return self._strain_ue(self.gauges[section], self._full(self.u))
-
-    @staticmethod
-    def _strain_ue(g: _Gauge, full_u: np.ndarray) -> float:
-        return float(-1e6 * g.y_m * (g.row @ full_u[g.dofs]))
+        return float(self._readout[self._gauge_row[section]] @ self.u)
 
     def laser_reading_mm(self) -> float:
         """The distance the floor-mounted laser reports, mm: it stands ``laser_standoff_mm``
@@ -265,18 +271,16 @@ class ArmTwin:
         ``base_ahead_s`` (default: the same) after it was last set (second order: the error
         grows with the jerk times the time ahead cubed, nanometres for steps of tens of ms)."""
         h = ahead_s
-        u = self.u + self.v * h + 0.5 * self.a * h * h
+        tip, *strains = (self._readout @ (self.u + self.v * h + 0.5 * self.a * h * h)).tolist()
         h = ahead_s if base_ahead_s is None else base_ahead_s
         heave = self.heave_m + self.heave_vel * h + 0.5 * self.heave_acc * h * h
         pitch = self.pitch_rad + self.pitch_vel * h + 0.5 * self.pitch_acc * h * h
-        full = self._full(u)
-        return (self.p.laser_standoff_mm + self._tip_mm(u, heave, pitch),
-                {name: self._strain_ue(g, full) for name, g in self.gauges.items()})
+        return (self.p.laser_standoff_mm + self._tip_mm(tip, heave, pitch),
+                dict(zip(self.gauges, strains)))
 
     def strains_microstrain(self) -> dict[str, float]:
         """Gauge name -> bending strain, µε (the strain logger's channels A and B)."""
-        full = self._full(self.u)
-        return {name: self._strain_ue(g, full) for name, g in self.gauges.items()}
+        return dict(zip(self.gauges, (self._readout[1:] @ self.u).tolist()))
 
     def stress_mpa(self, section: str) -> float:
         """Bending stress at gauge ``section``, MPa (E·ε, tension positive)."""
@@ -284,15 +288,15 @@ class ArmTwin:
 
     def support_reaction(self) -> tuple[float, float]:
         """(force N up, moment N·m) the clamp applies to the arm, from the full equations."""
+        # M·(a + rigid-body acceleration) + K·u + (αM + βK)·v on the clamp's rows: the support
+        # DOFs themselves do not move relative to the deck, and no external force acts there
+        # (the cylinder pulls at the ballast end; the contact spring's share of βK acts at
+        # the lifting end)
         g_n = GRAVITY_M_S2 * math.cos(self.pitch_rad)
-        acc = self._full(self.a) + self.r_z * (self.heave_acc + g_n) + self.r_th * self.pitch_acc
-        ext = np.zeros(len(self.r_z))
-        ext[self.ballast] = -self.cylinder_force_n
-        res = (self.m_full @ acc + self.k_full @ self._full(self.u)
-               + (self.alpha * self.m_full + self.beta * self.k_full) @ self._full(self.v) - ext)
-        # (the contact spring's share of βK acts at the lifting end, not on the support rows)
-        s = 2 * self.support
-        return float(res[s]), float(res[s + 1])
+        force, moment = (self._reaction_rows @ np.concatenate([self.a, self.u, self.v])
+                         + self._reaction_rz * (self.heave_acc + g_n)
+                         + self._reaction_rth * self.pitch_acc).tolist()
+        return force, moment
 
     @property
     def tip_stiffness_n_m(self) -> float:
