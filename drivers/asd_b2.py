@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .errors import DeviceError
 from .link import Channel, Commissioned, DeviceSettings
-from .registers import Reg, RegisterMap
+from .registers import RawBlock, Reg, RegisterMap
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +105,7 @@ class AsdB2Map(RegisterMap):
 
 M = AsdB2Map
 MONITOR_BLOCK = (M.monitor_1.address, 10)  # P0-09..P0-13 in one FC03, the 10-word maximum
+_MONITOR_RAWS = RawBlock(M.monitor_1, 5)   # CM1..CM5: five i32, low word first
 MONITOR_SELECTS = [M.monitor_select_1, M.monitor_select_2, M.monitor_select_3,
                    M.monitor_select_4, M.monitor_select_5]
 RAM_ONLY = 5  # P2-30 value
@@ -260,7 +261,7 @@ class DriveReading:
 def decode_feedback(words: list[int], codes: tuple[int, ...], screw: Screw,
                     t_s: float | None = None) -> AsdB2Feedback:
     """Decode the 10 words of P0-09..P0-13 given the selected monitor codes."""
-    raw = tuple(int(M.monitor_1.words_to_raw(words[i:i + 2])) for i in range(0, 10, 2))
+    raw = _MONITOR_RAWS.decode(words)
     f: dict[str, float | int] = {}
     for code, value in zip(codes, raw):
         field, scale = MONITOR_CODES[code]

@@ -41,6 +41,27 @@ def _raw_range(dtype: str) -> tuple[float, float]:
 _RAW_RANGES = {name: _raw_range(name) for name in _DTYPES}
 
 
+class RawBlock:
+    """The raw values of ``count`` consecutive registers of ``reg``'s type and word order (a
+    drive's five monitors, say) to and from their words, one struct call each way instead
+    of one ``words_to_raw`` per register. Integers unscaled, as ``Reg.words_to_raw``."""
+
+    def __init__(self, reg: "Reg", count: int):
+        n, code, _ = _DTYPES[reg.dtype]
+        order = "<" if reg.word_order == "little" else ">"   # the words' order in each value
+        self.first = reg.address
+        self.count = count
+        self.words = n * count
+        self._values = struct.Struct(order + code * count)
+        self._words = struct.Struct(order + "H" * self.words)
+
+    def decode(self, words: Iterable[int]) -> tuple:
+        return self._values.unpack(self._words.pack(*words))
+
+    def encode(self, raws: Iterable[int | float]) -> tuple[int, ...]:
+        return self._words.unpack(self._values.pack(*raws))
+
+
 @dataclass(frozen=True)
 class Reg:
     """One value in a device's register space."""

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from seabench.drivers import rtu
+from seabench.drivers.registers import RawBlock
 from seabench.drivers.rtu import LineSettings, Request
 
 from .manuals import (B2_AL_COMM_TIMEOUT, B2_AL_FORWARD_INHIBIT, B2_AL_REVERSE_INHIBIT,
@@ -56,6 +57,13 @@ _DI_ADDRS = [_ADDR[B2_DI_PARAMS[di]] for di in sorted(B2_DI_PARAMS)]   # DI1..DI
 _MONITORS = [_ADDR[f"P0-{17 + k}"] for k in range(5)]                 # P0-17..P0-21
 _SPEED_CMDS = {sel: _REG[name] for sel, name in B2_SPEED_SELECT.items()}
 _CM_REGS = [_REG[f"P0-{9 + k:02d}"] for k in range(5)]                # CM1..CM5 (P0-09..)
+# CM1..CM5 are one block of five raw i32 (low word first) at consecutive addresses: the
+# monitors go into the image with one struct call (``_refresh``)
+assert all(r.dtype == _CM_REGS[0].dtype and r.word_order == _CM_REGS[0].word_order
+           and r.scale == 1.0 and r.offset == 0.0 and r.address == _CM_REGS[0].address + 2 * k
+           for k, r in enumerate(_CM_REGS)), "CM1..CM5 are not one block"
+_CM_BLOCK = RawBlock(_CM_REGS[0], len(_CM_REGS))
+_I32_MIN, _I32_MAX = _CM_REGS[0].raw_range()
 #: the addresses every request or physics step looks at (looked up once)
 _P0_01, _P0_46, _P3_03, _P3_04 = (_ADDR[n] for n in ("P0-01", "P0-46", "P3-03", "P3-04"))
 _P3_06, _P4_07 = _ADDR["P3-06"], _ADDR["P4-07"]
@@ -407,11 +415,11 @@ class AsdB2Twin(Twin):
         alarm = int(str(self._alarm), 16) if self.setup.alarm_code_hex else self._alarm
         holding[_P0_01] = alarm & 0xFFFF
         values = self._monitor_values()
-        for reg, select in zip(_CM_REGS, _MONITORS):
-            # CM1..CM5 (P0-09..P0-13): i32, low word at the lower address
-            raw = max(-(1 << 31), min((1 << 31) - 1,
-                                      int(round(values.get(holding[select], 0)))))
-            self.set(reg, raw)
+        # CM1..CM5 (P0-09..P0-13): i32, low word at the lower address
+        words = _CM_BLOCK.encode([max(_I32_MIN, min(_I32_MAX, int(round(values.get(
+            holding[select], 0))))) for select in _MONITORS])
+        for a, w in enumerate(words, start=_CM_BLOCK.first):
+            holding[a] = w
         bits = B2_STATUS_BITS
         status = ((self._alarm == 0) << bits["SRDY"] | self.servo_on << bits["SON"]
                   | (abs(self._speed_rpm) < 10) << bits["ZSPD"]

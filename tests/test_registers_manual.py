@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from seabench.drivers.registers import Reg, RegisterMap, _raw_range, block_span, decode_block
+from seabench.drivers.registers import RawBlock, Reg, RegisterMap, _raw_range, block_span, decode_block
 
 FLT_MAX = (2 - 2 ** -23) * 2.0 ** 127
 
@@ -146,3 +147,25 @@ def test_a_register_outside_the_block_is_refused(start, words):
     regs = [Reg(0x10, "u16", name="a"), Reg(0x12, "i32", name="b")]
     with pytest.raises(ValueError, match=rf"is not inside the block 0x{start:04X}\+{len(words)}"):
         decode_block(regs, start, words)
+
+
+@pytest.mark.parametrize("dtype", ["u16", "i16", "u32", "i32", "f32"])
+@pytest.mark.parametrize("order", ["big", "little"])
+def test_a_raw_block_is_its_registers_one_by_one(dtype, order):
+    # five registers of one type in a row, to and from their words in one struct call each
+    # way: the same raws as Reg.words_to_raw register by register, and back
+    reg = Reg(0x12, dtype, order)
+    n = reg.words
+    block = RawBlock(reg, 5)
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        words = rng.integers(0, 1 << 16, 5 * n).tolist()
+        raws = block.decode(words)
+        expected = [reg.words_to_raw(words[k * n:(k + 1) * n]) for k in range(5)]
+        if dtype == "f32":
+            assert [r if math.isfinite(r) else repr(r) for r in raws] == \
+                   [r if math.isfinite(r) else repr(r) for r in expected]
+            continue
+        assert list(raws) == expected
+        assert list(block.encode(raws)) == words
+    assert block.encode([3000] * 5)[:n] == tuple(Reg(0, dtype, order).raw_to_words(3000))
