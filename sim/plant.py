@@ -198,6 +198,9 @@ class DynamicLegs:
         self._coef = [tuple(tuple(row) for row in leg) for leg in e[:, :4, 1:].tolist()]
         self._g = e[:, 1, 5].copy()                 # a held torque's effect on the speed
         self._square_exponent = p.stribeck_exponent == 2.0
+        # exp(arg) below this adds less than a quarter of T_c's last digit to it
+        self._coulomb_only = (math.log(math.ulp(self.t_coulomb) / 4 / self.t_stribeck)
+                              if self.t_stribeck > 0 else math.inf)
         self._friction = list(zip(self._g.tolist(), (1.0 / self._g).tolist(),
                                   (-self.inv_w_stribeck ** 2).tolist(),
                                   self.inv_w_stribeck.tolist(), self.r.tolist()))
@@ -237,6 +240,7 @@ class DynamicLegs:
         w_cmd, coef, friction = self._w_cmd, self._coef, self._friction
         t_c, t_s, t_static, t_max = self.t_coulomb, self.t_stribeck, self.t_static, self.t_max
         square, exponent = self._square_exponent, self.p.stribeck_exponent
+        coulomb_only = self._coulomb_only
         block_steps = self._block_steps
         exp = math.exp
         while steps:
@@ -251,21 +255,30 @@ class DynamicLegs:
                  (d1, d2, d3, d4, d5)) = coef[i]
                 g, inv_g, minus_inv_w2, inv_ws, _ = friction[i]
                 x0, x1, x2, x3, u, t_ext, u_cmd = th[i], w[i], z[i], tq[i], wr[i], te[i], w_cmd[i]
+                # the inputs' share of each row, held while the command is
+                ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
+                                   c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
                 for _ in range(k):
                     if u != u_cmd:      # the drive's ramp towards the command
                         du = u_cmd - u
                         u += lim if du > lim else (-lim if du < -lim else du)
+                        ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
+                                           c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
                     w0, z0 = x1, x2
-                    x0 += a1 * w0 + a2 * z0 + a3 * x3 + a4 * u + a5 * t_ext
-                    x1 = b1 * w0 + b2 * z0 + b3 * x3 + b4 * u + b5 * t_ext
-                    x2 = c1 * w0 + c2 * z0 + c3 * x3 + c4 * u + c5 * t_ext
-                    x3 = d1 * w0 + d2 * z0 + d3 * x3 + d4 * u + d5 * t_ext
+                    x0 += a1 * w0 + a2 * z0 + a3 * x3 + ia
+                    x1 = b1 * w0 + b2 * z0 + b3 * x3 + ib
+                    x2 = c1 * w0 + c2 * z0 + c3 * x3 + ic
+                    x3 = d1 * w0 + d2 * z0 + d3 * x3 + id_
                     # friction (Karnopp, over the step): a moving leg that stays moving
                     # feels the Stribeck curve against its speed; otherwise friction takes
                     # whatever torque would hold it still, up to the static friction, and a
-                    # leg pushed harder breaks away
-                    magnitude = t_c + t_s * (exp(w0 * w0 * minus_inv_w2) if square else
-                                             exp(-(abs(w0) * inv_ws) ** exponent))
+                    # leg pushed harder breaks away. (Well above the Stribeck speed its
+                    # term is below a quarter of T_c's last digit: T_c exactly, without exp.)
+                    if square:
+                        arg = w0 * w0 * minus_inv_w2
+                        magnitude = t_c if arg < coulomb_only else t_c + t_s * exp(arg)
+                    else:
+                        magnitude = t_c + t_s * exp(-(abs(w0) * inv_ws) ** exponent)
                     if w0 > 0.0 and x1 > g * magnitude:
                         t_f = magnitude
                     elif w0 < 0.0 and -x1 > g * magnitude:
