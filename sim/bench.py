@@ -55,7 +55,7 @@ class PlatformPlant:
             self._dyn_due_s = 0.0
             self._syncing = False
             self._rev_out = tuple(tw.travel_mm / tw.mm_per_rev for tw in legs)
-            self.dynamic.theta[:] = np.array(self._rev_out) * 2 * np.pi
+            self.dynamic.theta = [rev * 2 * np.pi for rev in self._rev_out]
             #: the drives' command ramp (P1-34/P1-35), the same as the ideal plant's cap
             self._accel_max_rad_s2 = min(tw.accel_max_rpm_s for tw in legs) * (2 * np.pi / 60)
             for tw in legs:
@@ -131,11 +131,10 @@ class PlatformPlant:
             if rev != self._rev_out:    # an end stop or a setter moved a motor: adopt it
                 d.adopt(np.array(rev) != np.array(self._rev_out), np.array(rev) * 2 * np.pi)
             d.advance(n, rpm_cmd, on, self._accel_max_rad_s2)
-            self._rev_out = tuple((d.theta * (1 / (2 * np.pi))).tolist())
-            for tw, rev_i, rpm_i, torque_i, offset_i in zip(
-                    self.legs, self._rev_out, (d.w * (60 / (2 * np.pi))).tolist(),
-                    d.torque.tolist(), (d.rod_offset_m() * 1e3).tolist()):
-                tw.drive_output(rev_i, rpm_i, torque_i, offset_i)
+            motion = d.motion()
+            self._rev_out = tuple(m[0] for m in motion)
+            for tw, m in zip(self.legs, motion):
+                tw.drive_output(*m)
         finally:
             self._syncing = False
 

@@ -98,10 +98,11 @@ class DynamicLegs:
     metres). The legs' load (reflected mass, coupling, static forces) comes from
     ``set_load``; commands and servo states from ``advance``'s arguments.
 
-    State and inputs are one vector ``[theta, w, z, T, w_ref, T_ext]`` (n each: motor angle
-    rad, speed rad/s, speed-error integral rad, torque N·m; the ramped command rad/s and the
-    held external torque N·m), so each quantity is a slice of it; ``advance`` steps each leg
-    on plain floats."""
+    The state is kept as lists of plain floats, one per quantity and leg (motor angle rad,
+    speed rad/s, speed-error integral rad, torque N·m; the ramped command rad/s and the held
+    external torque N·m): ``advance`` steps each leg on them, and the bench reads them back
+    through ``motion()``; ``theta``, ``w``, ``torque``, ``accel``, ``force_n`` and
+    ``gap_m`` are numpy copies for everyone else."""
 
     def __init__(self, params: DynamicParams, lead_m: np.ndarray, h: float | None = None):
         self.p = p = params
@@ -120,9 +121,9 @@ class DynamicLegs:
         self._block_steps = max(1, int(LOAD_EVERY_S / self.h + 1e-9))
         self._block_step = 0
         self.k_n_m = p.axial_stiffness_n_per_um * 1e6
-        self.xu = np.zeros(6 * n)
-        self.gap_m = np.zeros(n)          # rod minus nut, within ±half the backlash
-        self.accel = np.zeros(n)          # leg accelerations over the last block (m/s^2)
+        self._th, self._w, self._z, self._tq, self._wr, self._te = ([0.0] * n for _ in range(6))
+        self._gap = [0.0] * n             # rod minus nut, within ±half the backlash
+        self._accel = [0.0] * n           # leg accelerations over the last block (m/s^2)
         self._rpm_cmd: tuple[float, ...] = (0.0,) * n
         self._w_cmd = [0.0] * n
         # the load, refreshed by set_load
@@ -131,21 +132,45 @@ class DynamicLegs:
         self._m_reflected, self._coupling = [0.0] * n, [[0.0] * n for _ in range(n)]
         self.f_static = np.zeros(n)
         self._f_static = [0.0] * n
-        self.force_n = np.zeros(n)
+        self._force_n = [0.0] * n         # the force each leg carries (N)
         self.j_hat: np.ndarray | None = None
         self._discretise()
 
     @property
     def theta(self) -> np.ndarray:
-        return self.xu[:self.n]
+        return np.array(self._th)
+
+    @theta.setter
+    def theta(self, rad: Sequence[float]) -> None:
+        self._th = [float(v) for v in rad]
 
     @property
     def w(self) -> np.ndarray:
-        return self.xu[self.n:2 * self.n]
+        return np.array(self._w)
 
     @property
     def torque(self) -> np.ndarray:
-        return self.xu[3 * self.n:4 * self.n]
+        return np.array(self._tq)
+
+    @property
+    def accel(self) -> np.ndarray:
+        return np.array(self._accel)
+
+    @property
+    def force_n(self) -> np.ndarray:
+        return np.array(self._force_n)
+
+    @property
+    def gap_m(self) -> np.ndarray:
+        return np.array(self._gap)
+
+    def motion(self) -> list[tuple[float, float, float, float]]:
+        """Per leg (motor rev, speed r/min, torque N·m, rod minus nut mm): what the drive
+        twins take back after a sync, as plain floats."""
+        rev, rpm, k = 1 / (2 * math.pi), 60 / (2 * math.pi), 1e3 / self.k_n_m
+        return [(th * rev, w * rpm, tq, gap * 1e3 - f * k)
+                for th, w, tq, gap, f in zip(self._th, self._w, self._tq, self._gap,
+                                             self._force_n)]
 
     def set_load(self, leg_mass: np.ndarray, f_static: np.ndarray) -> None:
         """The legs' load from the platform: the leg-space mass matrix M_L (n, n) and the
@@ -219,24 +244,21 @@ class DynamicLegs:
         Within a block the legs do not interact, so each leg runs its steps on plain floats,
         one after the other: on six values numpy's per-call overhead was the whole cost (the
         same steps as one vector per step took twice as long)."""
-        n, xu = self.n, self.xu
+        n = self.n
         rpm_cmd = tuple(rpm_cmd)
         if rpm_cmd != self._rpm_cmd:
             self._rpm_cmd = rpm_cmd
             self._w_cmd = [v * (2 * math.pi / 60) for v in rpm_cmd]
         if not any(on):                 # every brake holds: nothing moves, the loops reset
-            xu[n:5 * n] = 0.0
-            self.accel = np.zeros(n)
-            self.force_n = self.f_static.copy()
+            self._w, self._z, self._tq, self._wr = ([0.0] * n for _ in range(4))
+            self._accel = [0.0] * n
+            self._force_n = self._f_static[:]
             self._block_step = 0
             return
         if steps <= 0:
             return
         lim = accel_max * self.h
-        self._accel, self._gap = self.accel.tolist(), self.gap_m.tolist()
-        self._force_n = self.force_n.tolist()
-        state = xu.tolist()
-        th, w, z, tq, wr, te = (state[k * n:(k + 1) * n] for k in range(6))
+        th, w, z, tq, wr, te = self._th, self._w, self._z, self._tq, self._wr, self._te
         w_cmd, coef, friction = self._w_cmd, self._coef, self._friction
         t_c, t_s, t_static, t_max = self.t_coulomb, self.t_stribeck, self.t_static, self.t_max
         square, exponent = self._square_exponent, self.p.stribeck_exponent
@@ -303,20 +325,14 @@ class DynamicLegs:
             steps -= k
             if self._block_step == block_steps:
                 self._end_block(th, w)
-        xu[:] = th + w + z + tq + wr + te
-        self.accel = np.array(self._accel)
-        self.gap_m = np.array(self._gap)
-        self.force_n = np.array(self._force_n)
 
     def adopt(self, moved: np.ndarray, theta_rad: np.ndarray) -> None:
         """Motors ``moved`` (mask) were put at ``theta_rad`` from outside (an end stop, a
         setter): they stand there, and the open block counts their travel from there."""
-        self.theta[moved] = theta_rad[moved]
-        self.w[moved] = 0.0
-        if self._block_step:
-            for i in np.flatnonzero(moved).tolist():
-                self._theta0[i] = float(theta_rad[i])
-                self._w0[i] = 0.0
+        for i in np.flatnonzero(moved).tolist():
+            self._th[i], self._w[i] = float(theta_rad[i]), 0.0
+            if self._block_step:
+                self._theta0[i], self._w0[i] = float(theta_rad[i]), 0.0
 
     def _start_block(self, th: list[float], w: list[float], te: list[float]) -> None:
         """The load torque held over the next block of steps (``T_ext``, into ``te``)."""
@@ -345,7 +361,7 @@ class DynamicLegs:
 
     def rod_offset_m(self) -> np.ndarray:
         """Rod minus nut position (m): the backlash gap and the axial deflection under load."""
-        return self.gap_m - self.force_n / self.k_n_m
+        return np.array([gap - f / self.k_n_m for gap, f in zip(self._gap, self._force_n)])
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
