@@ -188,11 +188,16 @@ class Wt901Twin(Twin):
     def publish(self, with_quaternion: bool = True) -> None:
         """Write one noisy, quantised sample into the data registers (the quaternion only when
         ``with_quaternion``: it costs as much as the rest and most polls do not read it)."""
-        n = self.rng.normal
-        roll, pitch, yaw = np.array(self.attitude_deg()) + n(0, self.noise_angle_deg, 3)
+        # (one draw of the nine standard normals the three noises take, in their order: the
+        # same numbers as three normal() calls; plain floats from there)
+        z = self.rng.standard_normal(9).tolist()
+        s_angle, s_acc, s_gyro = self.noise_angle_deg, self.noise_acc_g, self.noise_gyro_dps
+        roll, pitch, yaw = (v + s_angle * e for v, e in zip(self.attitude_deg(), z))
         roll, yaw = _wrap_deg(roll), _wrap_deg(yaw)
-        acc = (self.specific_force_g() + self.acc_bias_g + n(0, self.noise_acc_g, 3)).tolist()
-        gyro = (np.degrees(self.omega_body_rad_s) + n(0, self.noise_gyro_dps, 3)).tolist()
+        acc = [f + b + s_acc * e for f, b, e in zip(self.specific_force_g().tolist(),
+                                                    self.acc_bias_g.tolist(), z[3:6])]
+        gyro = [math.degrees(w) + s_gyro * e for w, e in zip(self.omega_body_rad_s.tolist(),
+                                                             z[6:])]
         for reg_a, reg_g, a, g in zip(_ACC, _GYRO, acc, gyro):
             self.set(reg_a, a)
             self.set(reg_g, g)
