@@ -414,12 +414,11 @@ def leg_load(jacobian: np.ndarray, euler_rate: np.ndarray, mass_kg: float,
     [F, moment] in the base frame. The top's inertia is taken about axes parallel to the base
     frame's: its rotation with the tilt is neglected (at Table 6's 10° it would add
     off-diagonal terms of (I_z − I_x)·sin·cos ≈ 0.03 kg·m² with the defaults)."""
-    m_q = np.zeros((6, 6))
-    m_q[_DIAGONAL3] = mass_kg
-    m_q[3:, 3:] = (euler_rate.T * inertia_kg_m2) @ euler_rate
+    # M_x = diag(m·I, E^T·I_top·E) and Q = [F, E^T·moment] in pose coordinates, so with
+    # J^-1 = [L; A] (its translation and Euler-rate rows) and W = E·A (the top's angular
+    # velocity per unit leg speed): M_L = m·L^T·L + W^T·I_top·W, J^-T·Q = L^T·F + W^T·moment
     j_inv = np.linalg.inv(jacobian)
-    q = np.concatenate([wrench[:3], euler_rate.T @ wrench[3:]])
-    return j_inv.T @ m_q @ j_inv, -j_inv.T @ q
-
-
-_DIAGONAL3 = ([0, 1, 2], [0, 1, 2])
+    lin = j_inv[:3]
+    ang = euler_rate @ j_inv[3:]
+    leg_mass = mass_kg * (lin.T @ lin) + (ang.T * inertia_kg_m2) @ ang
+    return leg_mass, -(lin.T @ wrench[:3] + ang.T @ wrench[3:])
