@@ -111,9 +111,13 @@ class RuleBase:
         mu = _trapezoid(np.concatenate([e_q, ec_q]), *self._input_slopes)    # (2n, K)
         w = np.minimum(mu[:n, :, None], mu[n:, None, :]).reshape(n, 1, 1, k * k)
         act = np.max(w * self._mask, axis=-1)                                 # (n, 3, K)
-        # Aggregate term by term over each term's support only (about a third of the universe).
+        # Aggregate term by term over each term's support only (about a third of the universe),
+        # and only the terms some rule fired (min(0, mf) adds nothing to the max)
         agg = np.zeros((n, len(OUTPUTS), self.universe.size))
+        fired = act.max(axis=(0, 1)).tolist()
         for j, (lo, hi) in enumerate(self._supports):
+            if not fired[j] > 0.0:
+                continue
             part = agg[..., lo:hi]
             np.maximum(part, np.minimum(act[..., j, None], self._out_sampled[j, lo:hi]), out=part)
         area = agg @ self._area_w
