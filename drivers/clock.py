@@ -6,6 +6,8 @@ next timer whenever every task is waiting, so the same code that sleeps for wire
 periods on hardware runs as fast as the CPU allows on the in-process link. Work handed to a
 thread (``asyncio.to_thread``, ``run_in_executor``) takes no virtual time: while any is
 pending the clock stands still, so a run does not depend on how fast the host's threads are.
+A ``sleep_until`` that nothing else could interrupt moves the clock at once, without a trip
+through the loop.
 """
 from __future__ import annotations
 
@@ -113,8 +115,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def time(self) -> float:
         return self._now
 
-    def sleep_until(self, deadline: float) -> "asyncio.Future[None] | None":
-        """The future a task awaits to sleep until ``deadline`` (None: no need to wait).
+    def sleep_until(self, deadline: float
+                    ) -> "tuple[asyncio.Future[None], asyncio.TimerHandle] | None":
+        """The future a task awaits to sleep until ``deadline``, and the timer that completes
+        it (None: no need to wait).
 
         When nothing else could run before then (no callback ready, no timer due by then, no
         thread working, no I/O but the self-pipe), the clock moves to ``deadline`` at once:
@@ -130,8 +134,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
                 self._now = deadline
                 return None
         fut = self.create_future()
-        fut._timer = self.call_at(deadline, _wake, fut)   # type: ignore[attr-defined]
-        return fut
+        return fut, self.call_at(deadline, _wake, fut)
 
 
 def _wake(fut: "asyncio.Future[None]") -> None:
@@ -159,12 +162,13 @@ async def sleep_until(deadline: float) -> None:
     if delay <= 0:
         return
     if is_virtual(loop):
-        fut = loop.sleep_until(deadline)  # type: ignore[attr-defined]
-        if fut is not None:
+        wait = loop.sleep_until(deadline)  # type: ignore[attr-defined]
+        if wait is not None:
+            fut, timer = wait
             try:
                 await fut
             except asyncio.CancelledError:
-                fut._timer.cancel()
+                timer.cancel()
                 raise
         return
     if delay > SPIN_S:

@@ -40,8 +40,8 @@ load cylinder's drive keeps the ideal first-order lag: only the legs are modelle
 from __future__ import annotations
 
 import math
-from operator import mul
 from dataclasses import dataclass
+from operator import mul
 from typing import Any, Sequence
 
 import numpy as np
@@ -223,9 +223,14 @@ class DynamicLegs:
         self._coef = [tuple(tuple(row) for row in leg) for leg in e[:, :4, 1:].tolist()]
         self._g = e[:, 1, 5].copy()                 # a held torque's effect on the speed
         self._square_exponent = p.stribeck_exponent == 2.0
-        # exp(arg) below this adds less than a quarter of T_c's last digit to it
-        self._coulomb_only = (math.log(math.ulp(self.t_coulomb) / 4 / self.t_stribeck)
-                              if self.t_stribeck > 0 else math.inf)
+        # exp(arg) below this adds less than a quarter of T_c's last digit to it (no Stribeck
+        # term at all: always; one on no Coulomb friction: never skipped)
+        if self.t_stribeck == 0:
+            self._coulomb_only = math.inf
+        elif self.t_coulomb > 0:
+            self._coulomb_only = math.log(math.ulp(self.t_coulomb) / 4 / abs(self.t_stribeck))
+        else:
+            self._coulomb_only = -math.inf
         self._friction = list(zip(self._g.tolist(), (1.0 / self._g).tolist(),
                                   (-self.inv_w_stribeck ** 2).tolist(),
                                   self.inv_w_stribeck.tolist(), self.r.tolist()))

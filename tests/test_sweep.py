@@ -46,8 +46,9 @@ def test_a_sweep_runs_on_two_workers_resumes_and_repeats(tmp_path: Path) -> None
         assert r["response_heave_sigma_mm"] == pytest.approx(13.5 / 2 ** 0.5, rel=0.25), r
         assert r["response_heave_upcrossings"] >= 1
         assert read_row(tmp_path / "a", r["case_id"])["outcome"] == "completed"
-    # the realisations differ (own calibration and noise streams)
-    assert len({r["max_tensile_stress_mpa"] for r in first.ran}) == 2
+    # the realisations differ (own calibration and noise streams); compared as whole rows,
+    # since one quantised maximum can coincide (the stress resolves in 0.0096 MPa steps)
+    assert len({tuple(r[m] for m in KEEP) for r in first.ran}) == 2
 
     # a rerun resumes: the two finished cases are skipped, the third runs
     rest = run_sweep(spec, tmp_path / "a", workers=1)
