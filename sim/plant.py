@@ -91,6 +91,19 @@ class DynamicParams:
                       "top_inertia_kg_m2": tuple(float(v) for v in params.top_inertia_kg_m2)})
 
 
+class _Copy:
+    """A read-only numpy copy of one of ``DynamicLegs``'s lists of floats."""
+
+    def __init__(self, attr: str):
+        self.attr = attr
+
+    def __get__(self, legs: Any, owner: type | None = None) -> Any:
+        return self if legs is None else np.array(getattr(legs, self.attr))
+
+    def __set__(self, legs: Any, value: Any) -> None:
+        raise AttributeError(f"{self.attr[1:]} is the plant's state: read only")
+
+
 class DynamicLegs:
     """Six servo legs, stepped together at ``h``; see the module docstring.
 
@@ -144,25 +157,11 @@ class DynamicLegs:
     def theta(self, rad: Sequence[float]) -> None:
         self._th = [float(v) for v in rad]
 
-    @property
-    def w(self) -> np.ndarray:
-        return np.array(self._w)
-
-    @property
-    def torque(self) -> np.ndarray:
-        return np.array(self._tq)
-
-    @property
-    def accel(self) -> np.ndarray:
-        return np.array(self._accel)
-
-    @property
-    def force_n(self) -> np.ndarray:
-        return np.array(self._force_n)
-
-    @property
-    def gap_m(self) -> np.ndarray:
-        return np.array(self._gap)
+    w = _Copy("_w")
+    torque = _Copy("_tq")
+    accel = _Copy("_accel")
+    force_n = _Copy("_force_n")
+    gap_m = _Copy("_gap")
 
     def motion(self) -> list[tuple[float, float, float, float]]:
         """Per leg (motor rev, speed r/min, torque N·m, rod minus nut mm): what the drive
