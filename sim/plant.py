@@ -96,12 +96,16 @@ class _Copy:
 
     def __init__(self, attr: str):
         self.attr = attr
+        self.name = attr
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
 
     def __get__(self, legs: Any, owner: type | None = None) -> Any:
         return self if legs is None else np.array(getattr(legs, self.attr))
 
     def __set__(self, legs: Any, value: Any) -> None:
-        raise AttributeError(f"{self.attr[1:]} is the plant's state: read only")
+        raise AttributeError(f"DynamicLegs.{self.name} is a copy of the plant's state: read only")
 
 
 class DynamicLegs:
