@@ -42,7 +42,8 @@ from seabench.drivers.errors import ConfigError
 from seabench.bench.config import BenchConfig, load_config
 from seabench.bench.analysis.metrics import fidelity
 from seabench.bench.loop.motionspec import MotionSpec, PlannedMotion, parse_spec, preflight, steady_window_problem
-from seabench.bench.cli.play import IterationRefused, NotRecorded, play_recorded, spec_from_args
+from seabench.bench.cli.play import (IterationRefused, NotRecorded, motion_options_given,
+                                     play_recorded, spec_from_args)
 from seabench.bench.store.recording import RecordingError, write_json_atomic
 from seabench.bench.store.run_record import json_clean, read_channels
 from seabench.bench.store.runread import RunReader
@@ -193,10 +194,7 @@ def iteration_inputs(args: argparse.Namespace, cfg: BenchConfig) -> tuple[Motion
     stored: dict[str, Any] = {}
     spec = None if args.drive else spec_from_args(args, cfg)
     if args.drive:
-        given = [x for x in (args.preset, args.profile, args.jonswap, args.rao,
-                             args.relative_to, args.heading, args.duration, args.cycles,
-                             args.taper) if x is not None]
-        if given or args.prototype:
+        if motion_options_given(args):
             raise ConfigError("--drive RUN_ID plays against the target stored with the run: "
                               "give no motion, duration or taper", field="--drive")
         stored["drive"] = load_drive(args.drive, runs_dir)

@@ -63,6 +63,23 @@ def _motion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="bench TOML (default: config/bench.sim.toml)")
 
 
+def _motion_defaults() -> dict[str, Any]:
+    p = argparse.ArgumentParser(add_help=False)
+    _motion_args(p)
+    defaults = vars(p.parse_args([]))
+    del defaults["config"]
+    return defaults
+
+
+#: every motion, duration and taper option of ``_motion_args`` with its default
+MOTION_DEFAULTS = _motion_defaults()
+
+
+def motion_options_given(args: argparse.Namespace) -> list[str]:
+    """The options of ``_motion_args`` (but ``--config``) that ``args`` sets."""
+    return [k for k, default in MOTION_DEFAULTS.items() if getattr(args, k) != default]
+
+
 def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
     """The motion the arguments name. ``--profile FILE`` is the local user's own file: it is
     read here and passed as its text (``profile_csv``), within ``[limits] max_profile_bytes``,
