@@ -144,10 +144,8 @@ class DynamicLegs:
         self._rpm_cmd: tuple[float, ...] = (0.0,) * n
         self._w_cmd = [0.0] * n
         # the load, refreshed by set_load
-        self.m_reflected = np.zeros(n)
-        self.coupling = np.zeros((n, n))
+        self.m_reflected = np.zeros(n)    # each leg's own share of the top (kg)
         self._m_reflected, self._coupling = [0.0] * n, [[0.0] * n for _ in range(n)]
-        self.f_static = np.zeros(n)
         self._f_static = [0.0] * n
         self._force_n = [0.0] * n         # the force each leg carries (N)
         self.j_hat: np.ndarray | None = None
@@ -179,9 +177,8 @@ class DynamicLegs:
         """The legs' load from the platform: the leg-space mass matrix M_L (n, n) and the
         static forces (N, positive pushing the top) the legs carry."""
         self.m_reflected = np.diag(leg_mass).copy()
-        self.coupling = leg_mass - np.diag(self.m_reflected)
-        self._m_reflected, self._coupling = self.m_reflected.tolist(), self.coupling.tolist()
-        self.f_static = f_static
+        self._m_reflected = self.m_reflected.tolist()
+        self._coupling = (leg_mass - np.diag(self.m_reflected)).tolist()  # the other legs'
         self._f_static = np.asarray(f_static, dtype=float).tolist()
         if self.j_hat is None:   # P1-37 set at commissioning, at the first (neutral) load
             self.j_hat = self._inertia()
