@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import heapq
+from asyncio import base_events
 import selectors
 from typing import Any, Coroutine, TypeVar
 
@@ -77,7 +78,9 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         does not need: the clock is an attribute, no I/O means no event processing. Debug
         mode and a heap mostly of cancelled timers take the base loop's path."""
         sched = self._scheduled
-        if self._debug or (len(sched) > 100 and 2 * self._timer_cancelled_count > len(sched)):
+        if self._debug or (len(sched) > base_events._MIN_SCHEDULED_TIMER_HANDLES
+                           and self._timer_cancelled_count / len(sched)
+                           > base_events._MIN_CANCELLED_TIMER_HANDLES_FRACTION):
             super()._run_once()         # type: ignore[misc]
             return
         ready = self._ready
