@@ -85,7 +85,7 @@ class BenchService:
         self._error: BaseException | None = None
         self._recording: Any = None
         self._outcome_hint = ""
-        self._finish_at_rest: tuple[str, float] | None = None
+        self._finish_at_rest: tuple[str, float, float] | None = None  # outcome, fault, deadline
         self._rec_lock = threading.Lock()
         # finishing a run blocks (commit, close): done here, off the bench loop; its thread
         # sees the bench loop as current so that loop-clock reads (link utilisation) work
@@ -463,19 +463,21 @@ class BenchService:
             if tr.source is State.TAPERING_OUT and not fault:
                 outcome = "stopped"
             if fault:  # the record goes on through the controlled stop to servo off
-                self._finish_at_rest = (outcome, tr.t_s + FAULT_RECORD_S)
+                self._finish_at_rest = (outcome, tr.t_s, tr.t_s + FAULT_RECORD_S)
             else:
                 self._finish_recording(outcome)
 
     def _finish_when_at_rest(self, t_s: float, rt: Runtime) -> None:
         """Sample listener (bench loop): close a faulted run's record once the platform is
         at rest (legs stand, servos off; that cycle's sample is still recorded), or after
-        ``FAULT_RECORD_S`` whatever happens."""
+        ``FAULT_RECORD_S`` whatever happens; never at a sample from before the fault (one a
+        sensor's poller raised while the cycle was reading, the cycle's sample then carrying
+        the cycle's earlier start), so the record always holds the fault's own instant."""
         pending = self._finish_at_rest
         if pending is None:
             return
-        outcome, deadline = pending
-        if rt.at_rest or t_s >= deadline:
+        outcome, t_fault, deadline = pending
+        if t_s >= t_fault and (rt.at_rest or t_s >= deadline):
             self._finish_at_rest = None
             with self._rec_lock:
                 rec = self._recording
