@@ -141,6 +141,8 @@ class DynamicLegs:
         self._th, self._w, self._z, self._tq, self._wr, self._te = ([0.0] * n for _ in range(6))
         self._gap = [0.0] * n             # rod minus nut, within ±half the backlash
         self._accel = [0.0] * n           # leg accelerations over the last block (m/s^2)
+        self._theta0, self._w0 = [0.0] * n, [0.0] * n   # angle and speed at the block's start
+        self._force = [0.0] * n           # the load held over the block (N)
         self._rpm_cmd: tuple[float, ...] = (0.0,) * n
         self._w_cmd = [0.0] * n
         # the load, refreshed by set_load
@@ -220,7 +222,7 @@ class DynamicLegs:
         # each leg's step as plain floats: rows theta, w, z, T of [w, z, T, w_ref, T_ext]
         # (nothing but theta itself moves theta's column); the last column, the response to
         # a held torque, is also how the friction torque acts over the step
-        self._coef = [tuple(tuple(row) for row in leg) for leg in e[:, :4, 1:].tolist()]
+        self._coef = [tuple(leg) for leg in e[:, :4, 1:].reshape(n, 20).tolist()]
         self._g = e[:, 1, 5].copy()                 # a held torque's effect on the speed
         self._square_exponent = p.stribeck_exponent == 2.0
         # exp(arg) below this adds less than a quarter of T_c's last digit to it (no Stribeck
@@ -264,72 +266,93 @@ class DynamicLegs:
             return
         lim = accel_max * self.h
         th, w, z, tq, wr, te = self._th, self._w, self._z, self._tq, self._wr, self._te
+        theta0, w0s, accel, gap, force_n = (self._theta0, self._w0, self._accel, self._gap,
+                                            self._force_n)
         w_cmd, coef, friction = self._w_cmd, self._coef, self._friction
         t_c, t_s, t_static, t_max = self.t_coulomb, self.t_stribeck, self.t_static, self.t_max
         square, exponent = self._square_exponent, self.p.stribeck_exponent
         coulomb_only = self._coulomb_only
         block_steps = self._block_steps
+        driving, driven = 1.0 / self.p.screw_efficiency, self.p.screw_efficiency
+        half = self.half_gap_m
+        per_block = 1.0 / (block_steps * self.h)
         exp = math.exp
         while steps:
-            if self._block_step == 0:
-                self._start_block(th, w, te)
-            k = min(steps, block_steps - self._block_step)
+            done = self._block_step
+            k = min(steps, block_steps - done)
+            start, end = done == 0, done + k == block_steps
+            if start:   # the load held over this block, from the accelerations of the last
+                self._force = [f + sum(map(mul, row, accel))
+                               for f, row in zip(self._f_static, self._coupling)]
+            force = self._force
             for i in range(n):
-                if not on[i]:           # servo off: the brake holds, the loop resets
-                    w[i] = z[i] = tq[i] = wr[i] = 0.0
-                    continue
-                ((a1, a2, a3, a4, a5), (b1, b2, b3, b4, b5), (c1, c2, c3, c4, c5),
-                 (d1, d2, d3, d4, d5)) = coef[i]
-                g, inv_g, minus_inv_w2, inv_ws, _ = friction[i]
-                x0, x1, x2, x3, u, t_ext, u_cmd = th[i], w[i], z[i], tq[i], wr[i], te[i], w_cmd[i]
-                # the inputs' share of each row, held while the command is
-                ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
-                                   c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
-                for _ in range(k):
-                    if u != u_cmd:      # the drive's ramp towards the command
-                        du = u_cmd - u
-                        u += lim if du > lim else (-lim if du < -lim else du)
-                        ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
-                                           c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
-                    w0, z0 = x1, x2
-                    x0 += a1 * w0 + a2 * z0 + a3 * x3 + ia
-                    x1 = b1 * w0 + b2 * z0 + b3 * x3 + ib
-                    x2 = c1 * w0 + c2 * z0 + c3 * x3 + ic
-                    x3 = d1 * w0 + d2 * z0 + d3 * x3 + id_
-                    # friction (Karnopp, over the step): a moving leg that stays moving
-                    # feels the Stribeck curve against its speed; otherwise friction takes
-                    # whatever torque would hold it still, up to the static friction, and a
-                    # leg pushed harder breaks away. (Well above the Stribeck speed its
-                    # term is below a quarter of T_c's last digit: T_c exactly, without exp.)
-                    if square:
-                        arg = w0 * w0 * minus_inv_w2
-                        magnitude = t_c if arg < coulomb_only else t_c + t_s * exp(arg)
-                    else:
-                        magnitude = t_c + t_s * exp(-(abs(w0) * inv_ws) ** exponent)
-                    if w0 > 0.0 and x1 > g * magnitude:
-                        t_f = magnitude
-                    elif w0 < 0.0 and -x1 > g * magnitude:
-                        t_f = -magnitude
-                    else:
-                        t_f = x1 * inv_g
-                        if t_f > t_static:
-                            t_f = t_static
-                        elif t_f < -t_static:
-                            t_f = -t_static
-                        else:           # held: at rest, not at a rounding error from it
-                            x1 = b5 * t_f
-                    x0 -= a5 * t_f
-                    x1 -= b5 * t_f
-                    x2 -= c5 * t_f
-                    x3 -= d5 * t_f
-                    if x3 > t_max or x3 < -t_max:   # torque limit: the integrator holds
-                        x3 = t_max if x3 > 0 else -t_max
-                        x2 = z0
-                th[i], w[i], z[i], tq[i], wr[i] = x0, x1, x2, x3, u
-            self._block_step += k
+                g, inv_g, minus_inv_w2, inv_ws, r = friction[i]
+                x0, x1 = th[i], w[i]
+                if start:
+                    t_load = r * force[i]
+                    te[i] = -t_load * (driving if t_load * x1 > 0 else driven)
+                    theta0[i], w0s[i] = x0, x1
+                if on[i]:
+                    (a1, a2, a3, a4, a5, b1, b2, b3, b4, b5, c1, c2, c3, c4, c5,
+                     d1, d2, d3, d4, d5) = coef[i]
+                    x2, x3, u, t_ext, u_cmd = z[i], tq[i], wr[i], te[i], w_cmd[i]
+                    # the inputs' share of each row, held while the command is
+                    ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
+                                       c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
+                    for _ in range(k):
+                        if u != u_cmd:      # the drive's ramp towards the command
+                            du = u_cmd - u
+                            u += lim if du > lim else (-lim if du < -lim else du)
+                            ia, ib, ic, id_ = (a4 * u + a5 * t_ext, b4 * u + b5 * t_ext,
+                                               c4 * u + c5 * t_ext, d4 * u + d5 * t_ext)
+                        v0, z0 = x1, x2
+                        x0 += a1 * v0 + a2 * z0 + a3 * x3 + ia
+                        x1 = b1 * v0 + b2 * z0 + b3 * x3 + ib
+                        x2 = c1 * v0 + c2 * z0 + c3 * x3 + ic
+                        x3 = d1 * v0 + d2 * z0 + d3 * x3 + id_
+                        # friction (Karnopp, over the step): a moving leg that stays moving
+                        # feels the Stribeck curve against its speed; otherwise friction
+                        # takes whatever torque would hold it still, up to the static
+                        # friction, and a leg pushed harder breaks away. (Well above the
+                        # Stribeck speed its term is below a quarter of T_c's last digit:
+                        # T_c exactly, without exp.)
+                        if square:
+                            arg = v0 * v0 * minus_inv_w2
+                            magnitude = t_c if arg < coulomb_only else t_c + t_s * exp(arg)
+                        else:
+                            magnitude = t_c + t_s * exp(-(abs(v0) * inv_ws) ** exponent)
+                        if v0 > 0.0 and x1 > g * magnitude:
+                            t_f = magnitude
+                        elif v0 < 0.0 and -x1 > g * magnitude:
+                            t_f = -magnitude
+                        else:
+                            t_f = x1 * inv_g
+                            if t_f > t_static:
+                                t_f = t_static
+                            elif t_f < -t_static:
+                                t_f = -t_static
+                            else:           # held: at rest, not at a rounding error from it
+                                x1 = b5 * t_f
+                        x0 -= a5 * t_f
+                        x1 -= b5 * t_f
+                        x2 -= c5 * t_f
+                        x3 -= d5 * t_f
+                        if x3 > t_max or x3 < -t_max:   # torque limit: the integrator holds
+                            x3 = t_max if x3 > 0 else -t_max
+                            x2 = z0
+                    th[i], w[i], z[i], tq[i], wr[i] = x0, x1, x2, x3, u
+                else:                   # servo off: the brake holds, the loop resets
+                    w[i] = z[i] = tq[i] = wr[i] = x1 = 0.0
+                if end:     # the acceleration over the block, the backlash, the force carried
+                    accel[i] = a = (x1 - w0s[i]) * r * per_block
+                    # backlash: the rod stays where it was until the nut has taken up the gap
+                    # (the nut does not reverse within a block but at a standstill:
+                    # micrometres in 4 ms)
+                    rest = gap[i] - (x0 - theta0[i]) * r
+                    gap[i] = half if rest > half else (-half if rest < -half else rest)
+                    force_n[i] = force[i] + self._m_reflected[i] * a
+            self._block_step = 0 if end else done + k
             steps -= k
-            if self._block_step == block_steps:
-                self._end_block(th, w)
 
     def adopt(self, moved: np.ndarray, theta_rad: np.ndarray) -> None:
         """Motors ``moved`` (mask) were put at ``theta_rad`` from outside (an end stop, a
@@ -338,31 +361,6 @@ class DynamicLegs:
             self._th[i], self._w[i] = float(theta_rad[i]), 0.0
             if self._block_step:
                 self._theta0[i], self._w0[i] = float(theta_rad[i]), 0.0
-
-    def _start_block(self, th: list[float], w: list[float], te: list[float]) -> None:
-        """The load torque held over the next block of steps (``T_ext``, into ``te``)."""
-        accel = self._accel
-        self._force = force = [f + sum(map(mul, row, accel))
-                               for f, row in zip(self._f_static, self._coupling)]
-        driving, driven = 1.0 / self.p.screw_efficiency, self.p.screw_efficiency
-        for i, (f, fr) in enumerate(zip(force, self._friction)):
-            t_load = fr[4] * f
-            te[i] = -t_load * (driving if t_load * w[i] > 0 else driven)
-        self._theta0, self._w0 = th[:], w[:]
-
-    def _end_block(self, th: list[float], w: list[float]) -> None:
-        """The accelerations over the block, the backlash and the force carried."""
-        self._block_step = 0
-        half = self.half_gap_m
-        per_block = 1.0 / (self._block_steps * self.h)
-        for i, (fr, m) in enumerate(zip(self._friction, self._m_reflected)):
-            r = fr[4]
-            self._accel[i] = a = (w[i] - self._w0[i]) * r * per_block
-            # backlash: the rod stays where it was until the nut has taken up the gap (the
-            # nut does not reverse within a block but at a standstill: micrometres in 4 ms)
-            gap = self._gap[i] - (th[i] - self._theta0[i]) * r
-            self._gap[i] = half if gap > half else (-half if gap < -half else gap)
-            self._force_n[i] = self._force[i] + m * a
 
     def rod_offset_m(self) -> np.ndarray:
         """Rod minus nut position (m): the backlash gap and the axial deflection under load."""
