@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from seabench.controllers.fuzzy import FuzzySelfTuningPID
-from seabench.controllers.pid import PID, Controller, PIDTerms, check_dt
+from seabench.controllers.pid import PID, Controller, PIDTerms, check_dt, float_vector
 
 #: the drive's speed-loop lag the feedforward assumes (the default of ``[loop] drive_lag_s``):
 #: the ASD-B2 speed loop as a first-order lag of ~8 ms (docs/devices.md, ASD-B2 speed loop [I]). An
@@ -209,7 +209,7 @@ class LegController:
         """
         dt = check_dt(dt)
         error = np.asarray(position_cmd_m, float) - np.asarray(position_meas_m, float)
-        ff = np.broadcast_to(np.asarray(velocity_ff_m_s, float), (self.n,))
+        ff = float_vector(velocity_ff_m_s, self.n)
         if not (np.isfinite(error).all() and np.isfinite(ff).all()):
             raise ValueError("positions and feedforward velocity must be finite")
         if self.compensation is not None:

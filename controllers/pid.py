@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -78,6 +78,14 @@ def check_limits(name: str, limits: tuple[float, float]) -> tuple[float, float]:
     if math.isnan(lo) or math.isnan(hi) or not lo < hi:
         raise ValueError(f"{name} must satisfy lo < hi (neither NaN), got ({lo}, {hi})")
     return lo, hi
+
+
+def float_vector(value: Any, n: int) -> np.ndarray:
+    """``value`` (scalar or ``(n,)``) as a float vector of shape ``(n,)``, unchecked; a float
+    vector of that shape is returned as it is (the loop's own: no conversion to pay for)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
+        return value
+    return np.broadcast_to(np.asarray(value, dtype=float), (n,))
 
 
 def check_dt(dt: float) -> float:
@@ -198,7 +206,7 @@ class PID:
 
     # -- helpers ------------------------------------------------------------------------
     def _vector(self, name: str, value) -> np.ndarray:
-        arr = np.broadcast_to(np.asarray(value, dtype=float), (self._n,))
+        arr = float_vector(value, self._n)
         if not np.isfinite(arr).all():
             raise ValueError(f"{name} must be finite, got {arr!r}")
         return arr
@@ -206,8 +214,7 @@ class PID:
     def _step_limits(self, limits: Limits | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         if limits is None:
             return self.output_limits
-        lo = np.broadcast_to(np.asarray(limits[0], float), (self._n,))
-        hi = np.broadcast_to(np.asarray(limits[1], float), (self._n,))
+        lo, hi = float_vector(limits[0], self._n), float_vector(limits[1], self._n)
         if (np.isnan(lo) | np.isnan(hi) | (lo > hi)).any():
             raise ValueError(f"limits must satisfy lo <= hi (neither NaN), got {lo!r}, {hi!r}")
         return lo, hi
