@@ -88,8 +88,20 @@ class RuleBase:
 
     def __post_init__(self) -> None:
         k = len(self.terms)
-        onehot = self.tables.reshape(len(OUTPUTS), 1, k * k) == np.arange(k)[None, :, None]
-        object.__setattr__(self, "_mask", onehot.astype(float))          # (3, K, K*K)
+        # the rules grouped by (output, term) they conclude, for one max per group; a term no
+        # rule concludes gets a stand-in rule and a 0 factor
+        order: list[int] = []
+        starts: list[int] = []
+        concluded: list[float] = []
+        for table in self.tables.reshape(len(OUTPUTS), k * k):
+            for j in range(k):
+                rules = np.flatnonzero(table == j).tolist()
+                starts.append(len(order))
+                concluded.append(1.0 if rules else 0.0)
+                order += rules or [0]
+        object.__setattr__(self, "_rule_order", np.array(order))
+        object.__setattr__(self, "_rule_starts", np.array(starts))
+        object.__setattr__(self, "_concluded", np.array(concluded))
         sampled = np.ascontiguousarray(trapezoid(self.universe, self.output_mf).T)  # (K, N)
         object.__setattr__(self, "_out_sampled", sampled)
         nonzero = [np.flatnonzero(row) for row in sampled]
@@ -109,8 +121,9 @@ class RuleBase:
         """Gain corrections for quantised inputs (n,), already inside the universe -> (3, n)."""
         n, k = e_q.shape[0], len(self.terms)
         mu = _trapezoid(np.concatenate([e_q, ec_q]), *self._input_slopes)    # (2n, K)
-        w = np.minimum(mu[:n, :, None], mu[n:, None, :]).reshape(n, 1, 1, k * k)
-        act = np.max(w * self._mask, axis=-1)                                 # (n, 3, K)
+        w = np.minimum(mu[:n, :, None], mu[n:, None, :]).reshape(n, k * k)   # AND = min
+        act = (np.maximum.reduceat(w[:, self._rule_order], self._rule_starts, axis=1)
+               * self._concluded).reshape(n, len(OUTPUTS), k)                # (n, 3, K)
         # Aggregate term by term over each term's support only (about a third of the universe),
         # and only the terms some rule fired (min(0, mf) adds nothing to the max)
         agg = np.zeros((n, len(OUTPUTS), self.universe.size))
