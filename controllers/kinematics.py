@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -104,6 +105,12 @@ class PlatformGeometry:
             top_half_angle_rad=np.deg2rad(c.top_half_angle_deg),
             neutral_height_m=c.neutral_height_mm * 1e-3, leg_min_m=c.leg_min_mm * 1e-3,
             leg_stroke_m=c.leg_stroke_mm * 1e-3, leg_speed_max_m_s=c.leg_speed_max_mm_s * 1e-3)
+
+    @cached_property
+    def joint_pairs(self) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
+        """Per leg (top joint in the top frame, base joint), as floats (``pose_legs``)."""
+        return tuple((tuple(t), tuple(b)) for t, b in zip(self.top_joints_m.tolist(),
+                                                           self.base_joints_m.tolist()))
 
     @property
     def neutral_lengths_m(self) -> np.ndarray:
@@ -259,6 +266,58 @@ def leg_extension(geom: PlatformGeometry, lengths: Any) -> np.ndarray:
     return np.asarray(lengths, dtype=float) - geom.leg_min_m
 
 
+def pose_legs(geom: PlatformGeometry, q: list[float],
+              rows: bool = True) -> tuple[list[float], list[list[float]] | None]:
+    """(leg lengths (m), Jacobian rows or None) of one pose ``q`` (6 floats), on floats: the
+    same quantities as ``_legs_and_lengths`` and ``_jacobian_at`` (to rounding), for the loop's
+    and the plant's one pose per step, where numpy's per-call cost is the whole cost."""
+    x, y, z, roll, pitch, yaw = q
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r20, r21, r22 = -sp, cp * sr, cp * cr
+    # the Euler-rate matrix E's first two columns (its third is e_z)
+    e00, e10, e20, e01, e11 = cy * cp, sy * cp, -sp, -sy, cy
+    z += geom.neutral_height_m
+    lengths: list[float] = []
+    jac: list[list[float]] | None = [] if rows else None
+    sqrt = math.sqrt
+    for (tx, ty, tz), (bx, by, bz) in geom.joint_pairs:
+        rx = r00 * tx + r01 * ty + r02 * tz
+        ry = r10 * tx + r11 * ty + r12 * tz
+        rz = r20 * tx + r21 * ty + r22 * tz
+        lx, ly, lz = rx + (x - bx), ry + (y - by), rz + (z - bz)
+        length = sqrt(lx * lx + ly * ly + lz * lz)
+        lengths.append(length)
+        if jac is not None:
+            ux, uy, uz = lx / length, ly / length, lz / length
+            # a leg lengthens by its top joint's velocity along it: [u, (r x u) @ E]
+            cx, cy_, cz = ry * uz - rz * uy, rz * ux - rx * uz, rx * uy - ry * ux
+            jac.append([ux, uy, uz, cx * e00 + cy_ * e10 + cz * e20, cx * e01 + cy_ * e11, cz])
+    return lengths, jac
+
+
+def _forward_one(geom: PlatformGeometry, target: list[float], q: list[float], tol: float,
+                 max_iter: int) -> list[float]:
+    """``forward_kinematics`` of one pose, on floats (``pose_legs``; LAPACK for the step)."""
+    for _ in range(max_iter):
+        now = pose_legs(geom, q, rows=False)[0]
+        residual = [a - b for a, b in zip(now, target)]
+        if max(map(abs, residual)) < tol:   # (the Jacobian only when another step follows)
+            return q
+        try:
+            step = np.linalg.solve(np.array(pose_legs(geom, q)[1]), residual).tolist()
+        except np.linalg.LinAlgError as err:
+            raise KinematicsError("forward kinematics: singular Jacobian (pose at a "
+                                  "singularity or leg lengths unreachable)") from err
+        q = [a - d for a, d in zip(q, step)]
+    worst = max(abs(a - b) for a, b in zip(pose_legs(geom, q, rows=False)[0], target))
+    raise KinematicsError(f"forward kinematics did not converge in {max_iter} iterations "
+                          f"(worst leg residual {worst * 1e6:.3g} µm)")
+
+
 def forward_kinematics(geom: PlatformGeometry, lengths: Any, seed_pose: Any = None,
                        tol: float = 1e-10, max_iter: int = 20) -> np.ndarray:
     """Pose(s) whose leg lengths are ``lengths`` (m), by Newton iteration from ``seed_pose``.
@@ -268,6 +327,11 @@ def forward_kinematics(geom: PlatformGeometry, lengths: Any, seed_pose: Any = No
     ``max_iter`` steps or meets a singular Jacobian.
     """
     target, single = _as_poses(lengths)
+    if single:
+        seed = np.zeros(6) if seed_pose is None else np.asarray(seed_pose, dtype=float)
+        if seed.shape != (6,):
+            seed = np.broadcast_to(np.atleast_2d(seed), target.shape)[0]
+        return np.array(_forward_one(geom, target[0].tolist(), seed.tolist(), tol, max_iter))
     q = np.zeros_like(target) if seed_pose is None else np.array(
         np.broadcast_to(np.atleast_2d(np.asarray(seed_pose, dtype=float)), target.shape))
     for _ in range(max_iter):

@@ -147,16 +147,19 @@ class PlatformPlant:
             # within nanometres; the same Jacobian also turns the leg speeds into the pose
             # velocity.
             q = self._ahead(h)[0]
-            lengths, J = kin._lengths_and_jacobian(self.geom, q[None, :])
-            rhs = np.array([(tw.travel_mm, tw.speed_mm_s) for tw in self.legs]) * 1e-3
-            rhs[:, 0] += self.geom.leg_min_m - lengths[0]
-            dq, vel = np.linalg.solve(J[0], rhs).T
+            lengths, rows = kin.pose_legs(self.geom, q.tolist())
+            J = np.array(rows)
+            lo = self.geom.leg_min_m
+            rhs = [(travel_mm * 1e-3 + (lo - length), speed_mm_s * 1e-3)
+                   for (travel_mm, speed_mm_s), length in
+                   zip((tw.rod_motion_mm() for tw in self.legs), lengths)]
+            dq, vel = np.linalg.solve(J, rhs).T
             self.pose = q + dq
             if h > 0:
                 self.acceleration = (vel - self.velocity) / h
             self.velocity = vel
             if self.dynamic is not None:
-                self._load_legs(J[0])
+                self._load_legs(J)
         if self.arm is not None:
             self.arm.set_base(self.pose, self.velocity, self.acceleration)
             if self.load is not None:
