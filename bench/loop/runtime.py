@@ -65,6 +65,8 @@ class Runtime(DriveSupervision, Auxiliaries):
         self.devices = devices
         self.geom = kin.PlatformGeometry.from_config(config.platform)
         self.envelope = Envelope.from_config(config.platform)
+        #: the measured pose's bound per DOF, the envelope's displacement with the margin
+        self._trip_at = (self.envelope.limits()[0] * LIMIT_MARGIN).tolist()
         self.rate_hz = config.loop.rate_hz
         self.period_s = 1.0 / self.rate_hz
         self.legs = devices.legs
@@ -460,7 +462,7 @@ class Runtime(DriveSupervision, Auxiliaries):
         T = self.period_s
         dt = T if self._t_last_cycle is None else t - self._t_last_cycle
         ahead = self.t_sample + self.latency + self.config.loop.drive_lag_s
-        t_meas = float(np.mean(self.t_sample))
+        t_meas = sum(self.t_sample.tolist()) / self.n
         times = np.concatenate([self.t_sample, ahead, ahead + T, [t_meas]])
         if self.apc is None:
             poses = self._motion_pose(times)
@@ -551,10 +553,10 @@ class Runtime(DriveSupervision, Auxiliaries):
 
     def _check_limits(self) -> None:
         """The measured pose must stay inside the Table 6 displacement envelope."""
-        limits = self.envelope.limits()[0]
-        excess = np.abs(self.pose_meas) / (limits * LIMIT_MARGIN)
-        i = int(np.argmax(excess))
+        excess = [abs(v) / bound for v, bound in zip(self.pose_meas.tolist(), self._trip_at)]
+        i = max(range(6), key=excess.__getitem__)
         if excess[i] > 1.0:
+            limits = self.envelope.limits()[0]
             scale, unit = (1e3, "mm") if i < 3 else (np.degrees(1.0), "deg")
             self._fault(f"limit: {DOFS[i]} measured {self.pose_meas[i] * scale:.1f} {unit} "
                         f"exceeds the envelope +-{limits[i] * scale:.1f} {unit} "
