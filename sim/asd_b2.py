@@ -222,13 +222,19 @@ class AsdB2Twin(Twin):
         (plus the dynamic plant's backlash and deflection, ``rod_offset_mm``) until a power
         cycle re-zeroes the drive's count (incremental encoder); the plant, the end stops and
         the cylinder's links follow this, never the count."""
-        self._settle()
-        return self._motor_rev * self.mm_per_rev + self.rod_offset_mm
+        return self.rod_motion_mm()[0]
 
     @travel_mm.setter
     def travel_mm(self, mm: float) -> None:
         self._settle()
         self._motor_rev = self._cmd_rev = (mm - self.rod_offset_mm) / self.mm_per_rev
+
+    def rod_motion_mm(self) -> tuple[float, float]:
+        """(``travel_mm``, ``speed_mm_s``) at once: what the plant reads of every leg at
+        each pose update."""
+        self._settle()
+        return (self._motor_rev * self.mm_per_rev + self.rod_offset_mm,
+                self._speed_rpm / 60.0 * self.mm_per_rev)
 
     @property
     def speed_rpm(self) -> float:
@@ -237,7 +243,7 @@ class AsdB2Twin(Twin):
 
     @property
     def speed_mm_s(self) -> float:
-        return self.speed_rpm / 60.0 * self.mm_per_rev
+        return self.rod_motion_mm()[1]
 
     @property
     def alarm(self) -> int:
@@ -490,8 +496,11 @@ class AsdB2Twin(Twin):
 
     def _settle(self) -> None:
         """Integrate the time stepped since the last look, exactly: the command is constant
-        over it (a write settles first)."""
+        over it (a write settles first). Looked at again before the world's clock moved,
+        there is nothing to do: the plant's legs are due steps only when it moves."""
         if self._world is not None:
+            if self._world.now_s == self._world_seen_s and self._lag_s <= 0.0:
+                return
             self._catch_up()
         if self.motion_sync is not None:
             self.motion_sync()   # first: the plant settles this twin too (drive_input)
