@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 READ_COILS = 0x01
 READ_HOLDING = 0x03
@@ -203,9 +204,10 @@ def expected_response_length(buf: bytes) -> int | None:
     return 8
 
 
-@dataclass(frozen=True)
-class Request:
-    """A decoded request ADU."""
+class Request(NamedTuple):
+    """A decoded request ADU (a named tuple: two are made per transaction, by the driver
+    and by the device that decodes it, and a tuple is several times cheaper to make than a
+    frozen dataclass)."""
 
     unit: int
     function: int

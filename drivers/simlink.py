@@ -8,8 +8,7 @@ same as on a byte link, only faster than real time.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from . import rtu
 from .clock import sleep_until
@@ -27,8 +26,7 @@ class FrameEndpoint(Protocol):
         """Handle one request ADU whose first byte goes on the wire at ``t_start_s``."""
 
 
-@dataclass(frozen=True)
-class Exchange:
+class Exchange(NamedTuple):
     """What happened on the simulated wire: when the request ended, and the reply (None when
     no device answered) with the time its last byte arrives."""
 
