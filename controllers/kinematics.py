@@ -107,7 +107,7 @@ class PlatformGeometry:
             leg_stroke_m=c.leg_stroke_mm * 1e-3, leg_speed_max_m_s=c.leg_speed_max_mm_s * 1e-3)
 
     @cached_property
-    def joint_pairs(self) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
+    def joint_pairs(self) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:
         """Per leg (top joint in the top frame, base joint), as floats (``pose_legs``)."""
         return tuple((tuple(t), tuple(b)) for t, b in zip(self.top_joints_m.tolist(),
                                                            self.base_joints_m.tolist()))

@@ -118,8 +118,8 @@ class DynamicLegs:
     The state is kept as lists of plain floats, one per quantity and leg (motor angle rad,
     speed rad/s, speed-error integral rad, torque N·m; the ramped command rad/s and the held
     external torque N·m): ``advance`` steps each leg on them, and the bench reads them back
-    through ``motion()``; ``theta``, ``w``, ``torque``, ``accel``, ``force_n`` and
-    ``gap_m`` are numpy copies for everyone else."""
+    through ``motion()``; ``theta``, ``w``, ``torque``, ``accel``, ``force_n``,
+    ``m_reflected`` and ``gap_m`` are numpy copies for everyone else."""
 
     def __init__(self, params: DynamicParams, lead_m: np.ndarray, h: float | None = None):
         self.p = p = params
@@ -146,8 +146,8 @@ class DynamicLegs:
         self._rpm_cmd: tuple[float, ...] = (0.0,) * n
         self._w_cmd = [0.0] * n
         # the load, refreshed by set_load
-        self.m_reflected = np.zeros(n)    # each leg's own share of the top (kg)
         self._m_reflected, self._coupling = [0.0] * n, [[0.0] * n for _ in range(n)]
+        self._r2 = (self.r ** 2).tolist()
         self._f_static = [0.0] * n
         self._force_n = [0.0] * n         # the force each leg carries (N)
         self.j_hat: np.ndarray | None = None
@@ -165,6 +165,7 @@ class DynamicLegs:
     torque = _Copy("_tq")
     accel = _Copy("_accel")
     force_n = _Copy("_force_n")
+    m_reflected = _Copy("_m_reflected")     # each leg's own share of the top (kg)
     gap_m = _Copy("_gap")
 
     def motion(self) -> list[tuple[float, float, float, float]]:
@@ -178,19 +179,23 @@ class DynamicLegs:
     def set_load(self, leg_mass: np.ndarray, f_static: np.ndarray) -> None:
         """The legs' load from the platform: the leg-space mass matrix M_L (n, n) and the
         static forces (N, positive pushing the top) the legs carry."""
-        self.m_reflected = np.diag(leg_mass).copy()
-        self._m_reflected = self.m_reflected.tolist()
-        self._coupling = (leg_mass - np.diag(self.m_reflected)).tolist()  # the other legs'
+        rows = np.asarray(leg_mass, dtype=float).tolist()
+        self._m_reflected = m = [row[i] for i, row in enumerate(rows)]
+        for i, row in enumerate(rows):
+            row[i] = 0.0
+        self._coupling = rows           # the other legs'
         self._f_static = np.asarray(f_static, dtype=float).tolist()
         if self.j_hat is None:   # P1-37 set at commissioning, at the first (neutral) load
             self.j_hat = self._inertia()
         # the step matrices again only when an inertia moved by more than 0.5 % (the pose
         # changes each leg's share of the top by a few %; this keeps the work off most updates)
-        if np.max(np.abs(self._inertia() / self._j_discretised - 1.0)) > 5e-3:
+        j_motor = self.j_motor
+        if max(abs((j_motor + mi * r2) / jd - 1.0)
+               for mi, r2, jd in zip(m, self._r2, self._j_discretised_list)) > 5e-3:
             self._discretise()
 
     def _inertia(self) -> np.ndarray:
-        return self.j_motor + self.m_reflected * self.r ** 2
+        return self.j_motor + np.array(self._m_reflected) * self.r ** 2
 
     def _discretise(self) -> None:
         """Exact zero-order-hold discretisation of each leg's linear part over ``h``, inputs
@@ -201,6 +206,7 @@ class DynamicLegs:
         ``_expm`` needs to be accurate after scaling and squaring."""
         p, n = self.p, self.n
         self._j_discretised = j = self._inertia()
+        self._j_discretised_list = j.tolist()
         j_hat = j if self.j_hat is None else self.j_hat
         tau_i = p.current_loop_tau_ms * 1e-3
         scale = j_hat * p.kvp_rad_s                 # N·m per scaled unit
