@@ -288,7 +288,8 @@ class AsdB2Twin(Twin):
             if egear != self._egear_key:
                 self._egear_key = egear
                 self._puu = self.encoder_ppr * self.param("P1-45") / max(1, self.param("P1-44"))
-            self._drive_cache = (self._function(B2_DI_SON), self._commanded_rpm(), self._puu)
+            active = self._active_functions()
+            self._drive_cache = (B2_DI_SON in active, self._commanded_rpm(active), self._puu)
         return self._drive_cache
 
     @property
@@ -326,23 +327,27 @@ class AsdB2Twin(Twin):
         self._drive_cache = None
 
     # -- DIs ------------------------------------------------------------------------------
-    def _function(self, function: int) -> bool:
+    def _active_functions(self) -> set[int]:
+        """The DI functions asserted now (P2-10..P2-17 and P2-36 codes, each DI's level from
+        P4-07 or CN1 as P3-06 says, a contact by its code's a/b bit), in one pass."""
         holding = self.holding
         mask = holding[_P3_06]
         levels = (holding[_P4_07] & mask) | (self._hardware_di & ~mask)
+        active = set()
         for di, address in enumerate(_DI_ADDRS):
             code = holding[address]
-            if code & 0xFF == function:
-                level = bool(levels >> di & 1)
-                if level == bool(code & B2_DI_A_CONTACT):
-                    return True
-        return False
+            if bool(levels >> di & 1) == bool(code & B2_DI_A_CONTACT):
+                active.add(code & 0xFF)
+        return active
 
-    def _commanded_rpm(self) -> float:
+    def _function(self, function: int) -> bool:
+        return function in self._active_functions()
+
+    def _commanded_rpm(self, active: set[int]) -> float:
         mode = self.holding[_P1_01]
         if mode & 0xFF not in (B2_MODE_S, B2_MODE_SZ):  # other modes are not simulated
             return 0.0
-        sel = self._function(B2_DI_SPD0) | self._function(B2_DI_SPD1) << 1
+        sel = (B2_DI_SPD0 in active) | (B2_DI_SPD1 in active) << 1
         if sel == 0:  # Sz: zero speed; S: analog V-REF, which the twin has at 0 V
             return 0.0
         rpm = self.get(_SPEED_CMDS[sel]) * B2_SPEED_UNIT_RPM
