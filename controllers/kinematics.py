@@ -136,11 +136,9 @@ def _rotation_matrices(angles: np.ndarray) -> np.ndarray:
     c, s = np.cos(angles), np.sin(angles)
     cr, cp, cy = c.T
     sr, sp, sy = s.T
-    rot = np.empty((len(angles), 3, 3))
-    rot[:, 0] = np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=1)
-    rot[:, 1] = np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=1)
-    rot[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
-    return rot
+    return np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+                     sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+                     -sp, cp * sr, cp * cr], axis=1).reshape(len(angles), 3, 3)
 
 
 def _legs(geom: PlatformGeometry, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
