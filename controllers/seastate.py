@@ -467,7 +467,8 @@ class Tapered(_FromStates):
         for start, length, sign in ((0.0, self.taper_in_s, 1.0),
                                     (self.duration_s, self.taper_out_s, -1.0)):
             if length > 0:
-                u = np.clip(sign * (t - start) / length, 0.0, 1.0)
+                # (np.minimum/np.maximum: np.clip costs several times as much on few times)
+                u = np.minimum(np.maximum(sign * (t - start) / length, 0.0), 1.0)
                 w *= u ** 3 * (10 - 15 * u + 6 * u ** 2)     # _smoothstep's value alone
         w[(t < 0) | (t > self.duration_s)] = 0.0
         return w[:, None] * self.motion.pose(t)

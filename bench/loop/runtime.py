@@ -448,7 +448,7 @@ class Runtime(DriveSupervision, Auxiliaries):
         target, or of ``motion`` (APC's drive)."""
         tm = np.atleast_1d(t) - self.motion_t0
         motion = self.motion if motion is None else motion
-        pose = np.atleast_2d(motion.pose(np.clip(tm, 0.0, self.motion_duration_s)))
+        pose = np.atleast_2d(motion.pose(np.minimum(np.maximum(tm, 0.0), self.motion_duration_s)))
         if self.stop_t0 is not None:
             u = np.clip((np.atleast_1d(t) - self.stop_t0) / max(self.config.loop.taper_s, 1e-6), 0, 1)
             pose = pose * (0.5 * (1 + np.cos(np.pi * u)))[:, None]
