@@ -153,13 +153,17 @@ class PlatformPlant:
             rhs = [(travel_mm * 1e-3 + (lo - length), speed_mm_s * 1e-3)
                    for (travel_mm, speed_mm_s), length in
                    zip((tw.rod_motion_mm() for tw in self.legs), lengths)]
-            dq, vel = np.linalg.solve(J, rhs).T
+            if self.dynamic is None:
+                dq, vel = np.linalg.solve(J, rhs).T
+            else:   # the inverse serves the leg loads too
+                j_inv = np.linalg.inv(J)
+                dq, vel = (j_inv @ np.array(rhs)).T
             self.pose = q + dq
             if h > 0:
                 self.acceleration = (vel - self.velocity) / h
             self.velocity = vel
             if self.dynamic is not None:
-                self._load_legs(J)
+                self._load_legs(J, j_inv)
         if self.arm is not None:
             self.arm.set_base(self.pose, self.velocity, self.acceleration)
             if self.load is not None:
@@ -170,7 +174,7 @@ class PlatformPlant:
                 self.arm.step(n * ARM_QUANTUM_S)
                 self._arm_due_s -= n * ARM_QUANTUM_S
 
-    def _load_legs(self, jacobian: np.ndarray) -> None:
+    def _load_legs(self, jacobian: np.ndarray, j_inv: np.ndarray) -> None:
         """The top's mass and the forces on it, mapped to the legs at the pose now."""
         p = self.dynamic.p
         cylinder_n = (self.arm.cylinder_force_n if self.arm is not None and self.load is not None
@@ -178,7 +182,7 @@ class PlatformPlant:
         wrench = top_wrench(p.top_mass_kg, self.arm, cylinder_n)
         euler_rate = kin.euler_rate_matrix(*self.pose[4:].tolist())
         self.dynamic.set_load(*leg_load(jacobian, euler_rate, p.top_mass_kg,
-                                        p.top_inertia_kg_m2, wrench))
+                                        p.top_inertia_kg_m2, wrench, inverse=j_inv))
 
     def _couple_load_cylinder(self) -> None:
         """The cylinder pulls the ballast end through its spring link: preload plus the link's

@@ -415,18 +415,20 @@ def top_wrench(mass_kg: float, arm: Any = None, cylinder_force_n: float = 0.0) -
 
 def leg_load(jacobian: np.ndarray, euler_rate: np.ndarray, mass_kg: float,
              inertia_kg_m2: tuple[float, float, float],
-             wrench: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             wrench: np.ndarray, *,
+             inverse: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(M_L (6, 6) kg, static leg forces (6,) N pushing the top) at one pose.
 
     ``jacobian``: d(leg lengths)/d(pose) with pose rates [v, Euler rates] (controllers.
     kinematics); ``euler_rate``: E with omega = E·(Euler rates); ``wrench``: top_wrench's
-    [F, moment] in the base frame. The top's inertia is taken about axes parallel to the base
-    frame's: its rotation with the tilt is neglected (at Table 6's 10° it would add
-    off-diagonal terms of (I_z − I_x)·sin·cos ≈ 0.03 kg·m² with the defaults)."""
+    [F, moment] in the base frame; ``inverse``: J^-1, when the caller has it. The top's inertia
+    is taken about axes parallel to the base frame's: its rotation with the tilt is neglected
+    (at Table 6's 10° it would add off-diagonal terms of (I_z − I_x)·sin·cos ≈ 0.03 kg·m² with
+    the defaults)."""
     # M_x = diag(m·I, E^T·I_top·E) and Q = [F, E^T·moment] in pose coordinates, so with
     # J^-1 = [L; A] (its translation and Euler-rate rows) and W = E·A (the top's angular
     # velocity per unit leg speed): M_L = m·L^T·L + W^T·I_top·W, J^-T·Q = L^T·F + W^T·moment
-    j_inv = np.linalg.inv(jacobian)
+    j_inv = np.linalg.inv(jacobian) if inverse is None else inverse
     lin = j_inv[:3]
     ang = euler_rate @ j_inv[3:]
     leg_mass = mass_kg * (lin.T @ lin) + (ang.T * inertia_kg_m2) @ ang
