@@ -11,8 +11,11 @@
     bench perf sim [--duration 60] [--compare-pty] [--json]
         the three Table 7 sea states through the full stack on the in-process link: virtual
         seconds per wall second, on the ideal and the dynamic plant ([sim] plant) one after
-        the other; with --compare-pty, one state (configured plant) also in real time on the
-        pseudo-terminal link, and the tracking figures of both side by side.
+        the other, each plant's whole session (set-up and parking included) in the wall time,
+        after an untimed 12 s warm-up play that takes the process's one-off costs (imports,
+        first calls) off whichever plant runs first; with --compare-pty, one state
+        (configured plant) also in real time on the pseudo-terminal link, and the tracking
+        figures of both side by side.
     bench perf loop [--duration 600] [--json]
         the control loop in real time on the pseudo-terminal link (pymodbus over pyserial to
         the twins, which run in a child process as the devices would): period p50/p99, p99
@@ -41,6 +44,8 @@ from seabench.bench.loop.session import bench_session, enable_and_park, play, si
 STATES = ("slight", "moderate", "rough")
 #: ``[sim] plant`` values ``bench perf sim`` measures side by side
 PLANTS = ("ideal", "dynamic")
+#: ``bench perf sim``'s untimed warm-up play (s): the shortest the default tapers allow
+WARMUP_S = 12.0
 #: reply timeout on the pty link in these benchmarks: the simulated buses share the process
 #: with the client, and this class of host stalls a thread for tens of ms (perf loop prints it)
 PTY_TIMEOUT_MS = 100.0
@@ -241,6 +246,12 @@ def main_sim(argv: list[str]) -> int:
     args = p.parse_args(argv)
     cfg = load_config(args.config)
     extra = {"duration_s": args.duration}
+    # The process's one-off costs (lazy imports, first calls) on an untimed short play first:
+    # otherwise the plant timed first pays them and the other does not.
+    w0 = time.perf_counter()
+    clock.run(_play_states(cfg, [STATES[0]], cfg.loop.controller, {"duration_s": WARMUP_S}),
+              virtual=True)
+    warmup_wall_s = time.perf_counter() - w0
     # both plants, one after the other on the same host minute; the configured one first
     plants = {cfg.sim.plant: None, **{name: None for name in PLANTS}}
     for name in plants:
@@ -250,9 +261,12 @@ def main_sim(argv: list[str]) -> int:
                             virtual=True)
         wall = time.perf_counter() - w0
         played = sum(v["virtual_s"] for v in virtual.values())
+        plays_wall = sum(v["wall_s"] for v in virtual.values())
         plants[name] = {"virtual": virtual, "played_s": played, "wall_s": wall,
-                        "speedup": played / wall}
-    out: dict[str, Any] = {**plants[cfg.sim.plant], "plant": cfg.sim.plant, "plants": plants}
+                        "speedup": played / wall, "plays_wall_s": plays_wall,
+                        "plays_speedup": played / plays_wall}
+    out: dict[str, Any] = {**plants[cfg.sim.plant], "plant": cfg.sim.plant, "plants": plants,
+                           "warmup_s": WARMUP_S, "warmup_wall_s": warmup_wall_s}
     virtual = out["virtual"]
     if args.compare_pty:
         with simulated_on_ptys(cfg, timeout_ms=PTY_TIMEOUT_MS, child=True) as (pty_cfg, _):
@@ -268,10 +282,13 @@ def main_sim(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
+    print(f"warm-up (untimed): {WARMUP_S:g} s of {STATES[0]} on plant {cfg.sim.plant!r} in "
+          f"{warmup_wall_s:.2f} s wall, the process's imports and first calls included")
     for plant, res in plants.items():
         print(f"full stack, in-process link, wire timing on, plant {plant!r}: "
               f"{res['played_s']:.1f} s of sea states in {res['wall_s']:.1f} s wall = "
-              f"{res['speedup']:.1f}x real time (target >= 20x)")
+              f"{res['speedup']:.1f}x real time (target >= 20x; the plays alone "
+              f"{res['plays_speedup']:.1f}x, without the session's set-up and parking)")
         for name, s in res["virtual"].items():
             print(f"  {name:9} {s['virtual_s']:6.1f} s in {s['wall_s']:5.2f} s "
                   f"({s['virtual_s'] / s['wall_s']:.1f}x)")
