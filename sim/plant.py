@@ -171,31 +171,29 @@ class DynamicLegs:
     def motion(self) -> list[tuple[float, float, float, float]]:
         """Per leg (motor rev, speed r/min, torque N·m, rod minus nut mm): what the drive
         twins take back after a sync, as plain floats."""
-        rev, rpm, k = 1 / (2 * math.pi), 60 / (2 * math.pi), 1e3 / self.k_n_m
-        return [(th * rev, w * rpm, tq, gap * 1e3 - f * k)
-                for th, w, tq, gap, f in zip(self._th, self._w, self._tq, self._gap,
-                                             self._force_n)]
+        rev, rpm = 1 / (2 * math.pi), 60 / (2 * math.pi)
+        return [(th * rev, w * rpm, tq, offset * 1e3)
+                for th, w, tq, offset in zip(self._th, self._w, self._tq, self._rod_offsets())]
 
     def set_load(self, leg_mass: np.ndarray, f_static: np.ndarray) -> None:
         """The legs' load from the platform: the leg-space mass matrix M_L (n, n) and the
         static forces (N, positive pushing the top) the legs carry."""
         rows = np.asarray(leg_mass, dtype=float).tolist()
-        self._m_reflected = m = [row[i] for i, row in enumerate(rows)]
+        self._m_reflected = [row[i] for i, row in enumerate(rows)]
         for i, row in enumerate(rows):
             row[i] = 0.0
         self._coupling = rows           # the other legs'
         self._f_static = np.asarray(f_static, dtype=float).tolist()
         if self.j_hat is None:   # P1-37 set at commissioning, at the first (neutral) load
-            self.j_hat = self._inertia()
+            self.j_hat = np.array(self._inertia())
         # the step matrices again only when an inertia moved by more than 0.5 % (the pose
         # changes each leg's share of the top by a few %; this keeps the work off most updates)
-        j_motor = self.j_motor
-        if max(abs((j_motor + mi * r2) / jd - 1.0)
-               for mi, r2, jd in zip(m, self._r2, self._j_discretised_list)) > 5e-3:
+        if max(abs(j / jd - 1.0) for j, jd in zip(self._inertia(), self._j_discretised)) > 5e-3:
             self._discretise()
 
-    def _inertia(self) -> np.ndarray:
-        return self.j_motor + np.array(self._m_reflected) * self.r ** 2
+    def _inertia(self) -> list[float]:
+        """Each leg's inertia at the motor (kg·m²): motor and screw plus its share of the top."""
+        return [self.j_motor + m * r2 for m, r2 in zip(self._m_reflected, self._r2)]
 
     def _discretise(self) -> None:
         """Exact zero-order-hold discretisation of each leg's linear part over ``h``, inputs
@@ -205,8 +203,8 @@ class DynamicLegs:
         continuous matrix is of the order of KVP or 1/tau_i, which the Taylor series of
         ``_expm`` needs to be accurate after scaling and squaring."""
         p, n = self.p, self.n
-        self._j_discretised = j = self._inertia()
-        self._j_discretised_list = j.tolist()
+        self._j_discretised = self._inertia()
+        j = np.array(self._j_discretised)
         j_hat = j if self.j_hat is None else self.j_hat
         tau_i = p.current_loop_tau_ms * 1e-3
         scale = j_hat * p.kvp_rad_s                 # N·m per scaled unit
@@ -370,7 +368,10 @@ class DynamicLegs:
 
     def rod_offset_m(self) -> np.ndarray:
         """Rod minus nut position (m): the backlash gap and the axial deflection under load."""
-        return np.array([gap - f / self.k_n_m for gap, f in zip(self._gap, self._force_n)])
+        return np.array(self._rod_offsets())
+
+    def _rod_offsets(self) -> list[float]:
+        return [gap - f / self.k_n_m for gap, f in zip(self._gap, self._force_n)]
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
