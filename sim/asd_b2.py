@@ -340,9 +340,6 @@ class AsdB2Twin(Twin):
                 active.add(code & 0xFF)
         return active
 
-    def _function(self, function: int) -> bool:
-        return function in self._active_functions()
-
     def _commanded_rpm(self, active: set[int]) -> float:
         mode = self.holding[_P1_01]
         if mode & 0xFF not in (B2_MODE_S, B2_MODE_SZ):  # other modes are not simulated
@@ -387,7 +384,7 @@ class AsdB2Twin(Twin):
         self._ram_only = self.holding[_P2_30] == B2_INH_RAM_ONLY
         if _P0_01 in addrs and self.holding[_P0_01] == 0:
             self._try_reset()  # reset by writing 0 to P0-01 [U]
-        arst = self._function(B2_DI_ARST)
+        arst = B2_DI_ARST in self._active_functions()
         if arst and not self._arst:
             self._try_reset()
         self._arst = arst
