@@ -197,16 +197,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _legs_and_lengths(geom: PlatformGeometry,
                       p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(leg vectors (N, 6, 3), leg lengths (N, 6), rotated top joints (N, 6, 3)) of poses
-    ``p`` (N, 6). One pose (the plant's and the loop's forward kinematics) takes (6, 3)
-    arrays and float trigonometry: the small-array overhead is what costs at that size."""
-    if p.shape[0] != 1:
-        legs, r = _legs(geom, p)
-        return legs, np.sqrt(np.einsum("nij,nij->ni", legs, legs)), r
-    roll, pitch, yaw = p[0, 3:].tolist()
-    r = geom.top_joints_m @ rotation_matrix(roll, pitch, yaw).T
-    legs = r + (p[0, :3] - geom.base_joints_m)
-    legs[:, 2] += geom.neutral_height_m
-    return legs[None], np.sqrt(np.einsum("ij,ij->i", legs, legs))[None], r[None]
+    ``p`` (N, 6). (The plant's and the loop's one pose per step take ``pose_legs``.)"""
+    legs, r = _legs(geom, p)
+    return legs, np.sqrt(np.einsum("nij,nij->ni", legs, legs)), r
 
 
 def _jacobian_at(legs: np.ndarray, lengths: np.ndarray, r: np.ndarray,
@@ -215,11 +208,7 @@ def _jacobian_at(legs: np.ndarray, lengths: np.ndarray, r: np.ndarray,
     u = legs / lengths[..., None]
     jac = np.empty(legs.shape[:2] + (6,))
     jac[..., :3] = u
-    if p.shape[0] == 1:
-        pitch, yaw = p[0, 4:].tolist()
-        np.matmul(_cross(r[0], u[0]), euler_rate_matrix(pitch, yaw), out=jac[0, :, 3:])
-    else:
-        np.matmul(_cross(r, u), _euler_rate_matrix(p[:, 3:]), out=jac[..., 3:])
+    np.matmul(_cross(r, u), _euler_rate_matrix(p[:, 3:]), out=jac[..., 3:])
     return jac
 
 
