@@ -322,7 +322,7 @@ def test_bench_rao_compute_names_the_extra_when_capytaine_is_missing(monkeypatch
     with pytest.raises(ConfigError, match=r"needs Capytaine, the optional extra 'rao': "
                                           r"pip install 'seabench\[rao\]'"):
         main_rao(["compute", "--barge", "100,30,5"])
-    with pytest.raises(ConfigError, match=r"--barge wants L,B,T"):
+    with pytest.raises(ConfigError, match=r"^--barge: wants L,B,T"):
         main_rao(["compute", "--barge", "100,30"])
 
 

@@ -117,3 +117,48 @@ def test_a_case_seen_through_an_rao_table_plays_and_measures_the_response() -> N
     assert row["sea"] == "rao-box_barge-h180-hs2-tp9"    # the report's name for its group
     assert row["lifting_end_deformation_mm"] > 0
     assert row["response_heave_sigma_mm"] > 1.0 and row["response_heave_upcrossings"] > 5
+
+
+SEAS = """
+name = "seas"
+[motion]
+duration_s = 60.0
+taper_s = 5.0
+[factors]
+sea_states = ["slight", {{ hs_m = {hs_m}, tp_s = 8.0, gamma = 3.3, prototype = true, \
+name = "proto" }}]
+seeds = 2
+[measurements]
+keep = ["heave_rms_error_pct"]
+"""
+
+
+def test_a_sea_that_pre_flight_refuses_refuses_the_sweep_before_any_worker(
+        tmp_path: Path) -> None:
+    """Each sea state's first case is pre-flighted before a worker starts: a sea beyond the
+    envelope stops the sweep with the sea, the case and the DOF named (its other seeds
+    are the same spectrum, and fits over the cases let through would miss the largest
+    motions); one the loop follows only in part starts, with the bandwidth warning."""
+    from seabench.bench.sweep.manifest import expand
+    from seabench.bench.sweep.runner import check_seas
+    from seabench.drivers.errors import ConfigError
+
+    spec = parse_sweep(SEAS.format(hs_m=2.5), source="seas.toml")
+    cases = expand(spec)
+    warnings = check_seas(cases)
+    # the prototype JONSWAP of Tp 8 s is Tp 1.13 s at 1:50: above the 10 Hz loop's band
+    [line] = warnings
+    assert "'proto'" in line and "above" in line and "Hz" in line, line
+    proto = next(c for c in cases if c.sea == "proto")
+    assert f"case {proto.id}" in line
+
+    huge = parse_sweep(SEAS.format(hs_m=25.0), source="seas.toml")
+    with pytest.raises(ConfigError) as err:
+        check_seas(expand(huge))
+    text = str(err.value)
+    assert "'proto'" in text and "pre-flight rejected" in text and "no case was started" in text
+    assert "heave" in text or "leg" in text, text
+    with pytest.raises(ConfigError, match="pre-flight rejected"):
+        run_sweep(huge, tmp_path / "out", workers=1)
+    rows = tmp_path / "out" / "rows"
+    assert not rows.exists() or not any(rows.iterdir())      # nothing ran

@@ -205,7 +205,7 @@ def iteration_inputs(args: argparse.Namespace, cfg: BenchConfig) -> tuple[Motion
     if args.frf:
         stored["frf"] = load_frf(args.frf, runs_dir)
     if args.frf and not args.iterate:
-        raise ConfigError("--frf needs --iterate N (the FRF corrects a drive)", field="--frf")
+        raise ConfigError("needs --iterate N (the FRF corrects a drive)", field="--frf")
     return spec, stored
 
 

@@ -53,7 +53,7 @@ def _triple(text: str, flag: str) -> tuple[float, float, float]:
     except ValueError:
         values = ()
     if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ConfigError(f"{flag} wants L,B,T: three lengths > 0 in m (got {text!r})",
+        raise ConfigError(f"wants L,B,T: three lengths > 0 in m (got {text!r})",
                           field=flag)
     return values  # type: ignore[return-value]
 
@@ -208,13 +208,13 @@ def main_rao(argv: list[str]) -> int:
         return 0
     L, B, T = _triple(args.barge, "--barge")
     if args.pair is not None and not (math.isfinite(args.pair) and args.pair > 0):
-        raise ConfigError(f"--pair wants a gap > 0 m (got {args.pair})", field="--pair")
+        raise ConfigError(f"wants a gap > 0 m (got {args.pair})", field="--pair")
     if not (math.isfinite(args.panel_m) and 0 < args.panel_m <= max(L, B)):
-        raise ConfigError(f"--panel-m must be > 0 and at most the barge's size "
-                          f"(got {args.panel_m})", field="--panel-m")
+        raise ConfigError(f"must be > 0 m and at most the barge's length or beam, "
+                          f"{max(L, B):g} m (got {args.panel_m})", field="--panel-m")
     if not 0 <= args.roll_damping < 1:
-        raise ConfigError(f"--roll-damping must be within 0..1 (got {args.roll_damping})",
-                          field="--roll-damping")
+        raise ConfigError(f"must be a fraction of critical, at least 0 and below 1 "
+                          f"(got {args.roll_damping})", field="--roll-damping")
     from seabench.controllers.rao import format_rao_csv
     tables, fig = compute(L, B, T, gap_m=args.pair, panel_m=args.panel_m, kg_m=args.kg_m,
                           roll_damping=args.roll_damping, threads=args.threads)

@@ -5,7 +5,9 @@
 
 FILE is a sweep file (``campaigns/sweeps/example.toml`` explains every field). The cases are
 written to ``OUT/manifest.json`` first; a rerun into the same OUT skips the finished cases and
-runs the failed ones again. Default OUT: ``sweeps/<sweep name>``. Without ``--scheduler`` the
+runs the failed ones again. Default OUT: ``sweeps/<sweep name>``. Before any worker starts,
+the first case of each sea state is pre-flighted (``runner.check_seas``): a sea it rejects
+stops the sweep (exit 2), its warnings are printed. Without ``--scheduler`` the
 cases run on a local Dask cluster of ``--workers`` processes (default: the CPUs). An external
 cluster:
 
@@ -64,7 +66,9 @@ def main_sweep(argv: list[str]) -> int:
                         console=None if not args.json else None)
     task: list[Any] = []
 
-    def started(n: int, dashboard: str | None) -> None:
+    def started(n: int, dashboard: str | None, warnings: list[str]) -> None:
+        for line in warnings:
+            print(f"sweep {spec.name}: pre-flight warning: {line}", file=err)
         print(f"sweep {spec.name}: {n} cases to run into {out}; Dask dashboard: {dashboard}",
               file=err)
         progress.start()
@@ -86,6 +90,7 @@ def main_sweep(argv: list[str]) -> int:
         print(json.dumps({"sweep": spec.name, "out": str(out), "cases": result.cases,
                           "skipped": result.skipped, "failures": result.failures,
                           "dashboard": result.dashboard, "workers": result.workers,
+                          "warnings": result.warnings,
                           "rows": result.ran}, indent=2))
     else:
         print(f"{len(result.ran)} cases run, {result.failures} failed, {result.skipped} "

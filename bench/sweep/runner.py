@@ -111,6 +111,44 @@ def check_arm_factors(cases: list[Case]) -> None:
             raise ConfigError(f"case {c.id}: {err}") from None
 
 
+def check_seas(cases: list[Case], config: str | None = None) -> list[str]:
+    """Pre-flight, before any worker starts, the first of ``cases`` of each sea state
+    against the bench configuration ``config`` (its platform envelope, legs, limits and the
+    loop's band): the steady window, the envelope and the bandwidth refusal, as a play does.
+    A sea whose first case is refused refuses the sweep (ConfigError naming the sea, the case
+    and what pre-flight said): its other realisations are of the same spectrum, and fits over
+    the cases that were let through would leave out exactly the largest motions. Returns the
+    pre-flight's warnings, a line per sea that has any."""
+    from seabench.bench.config import load_config
+    from seabench.bench.loop.motionspec import plan_motion, preflight, steady_window_problem
+    from seabench.controllers.seastate import MotionError
+
+    if not cases:
+        return []
+    cfg = load_config(config)
+    seen: set[str] = set()
+    warnings: list[str] = []
+    for c in cases:
+        if c.sea_state in seen:
+            continue
+        seen.add(c.sea_state)
+        what = f"sea state {c.sea or c.sea_state!r} (case {c.id})"
+        try:
+            planned = plan_motion(c.motion, default_taper_s=cfg.loop.taper_s,
+                                  limits=cfg.limits)
+        except MotionError as err:
+            raise ConfigError(f"{what}: {err}; no case was started") from None
+        problem = steady_window_problem(planned, cfg.limits)
+        if problem:
+            raise ConfigError(f"{what}: {problem}; no case was started")
+        report = preflight(planned, cfg.platform, cfg.limits, loop=cfg.loop)
+        if not report.accepted:
+            raise ConfigError(f"{what}: pre-flight {report.message}; no case was started")
+        if report.warnings:
+            warnings.append(f"{what}: " + "; ".join(report.warnings))
+    return warnings
+
+
 def apply_factors(cfg: Any, factors: dict[str, Any], streams: dict[str, int]) -> Any:
     """``cfg`` (a ``BenchConfig``) with the case's ``plant.<path>`` factors set in its
     ``[sim]`` table, its ``calibration`` stream as ``[sim] seed`` (the legs' speed errors)
@@ -216,6 +254,8 @@ class SweepResult:
     skipped: int = 0                # finished before: not run again
     dashboard: str | None = None
     workers: list[str] = field(default_factory=list)
+    #: pre-flight's warnings before the start, a line per sea state (``check_seas``)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def failures(self) -> int:
@@ -234,12 +274,14 @@ def _client(scheduler: str | None, workers: int | None):
 
 def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
               workers: int | None = None, limit: int | None = None, config: str | None = None,
-              on_start: Callable[[int, str | None], None] | None = None,
+              on_start: Callable[[int, str | None, list[str]], None] | None = None,
               on_row: Callable[[dict[str, Any]], None] | None = None) -> SweepResult:
     """Expand ``spec``, write its manifest into ``out_dir`` (first), and run the cases not
     finished there (at most ``limit`` of the sweep's first cases) on Dask. ``on_start(n,
-    dashboard)`` is called once the cluster is up, ``on_row(row)`` for every row as it
-    completes (progress)."""
+    dashboard, warnings)`` is called once the cluster is up (``warnings``: pre-flight's, see
+    ``check_seas``), ``on_row(row)`` for every row as it completes (progress). A case that
+    cannot run (``check_arm_factors``, ``check_seas``) refuses the sweep before any worker
+    starts: ConfigError."""
     import importlib.util
     if importlib.util.find_spec("distributed") is None:
         raise ConfigError("bench sweep needs Dask distributed: pip install 'seabench[sweep]'")
@@ -251,6 +293,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
     keep = list(spec.measurements.keep)
     result = SweepResult(out_dir, len(cases), skipped=len(chosen) - len(todo))
     check_arm_factors(todo)   # refuse what cannot run before any worker starts
+    result.warnings = check_seas(todo, config)
     if not todo:
         return result
     from distributed import as_completed
@@ -259,7 +302,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
         result.dashboard = client.dashboard_link
         result.workers = sorted(client.scheduler_info()["workers"])
         if on_start:
-            on_start(len(todo), result.dashboard)
+            on_start(len(todo), result.dashboard, result.warnings)
         by_key = {f"case-{c.id}": c for c in todo}
         futures = [client.submit(run_case, c.model_dump(), config, keep, key=key, pure=False)
                    for key, c in by_key.items()]
