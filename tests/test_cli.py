@@ -235,6 +235,23 @@ def test_benchmarks_run_the_bench_in_a_child_process_and_probe_the_host():
     assert probe.result["late_max_ms"] >= probe.result["late_p50_ms"] >= 0.0
 
 
+def test_throughput_figures_carry_the_interpreter_and_a_host_speed_reference():
+    """``bench perf sim`` prints its figures beside the interpreter that made them and a fixed
+    pure-Python loop timed before and after (the host's speed in those minutes)."""
+    import math
+    import sys
+
+    from seabench.bench.loop.loopstats import REFERENCE_STEPS, interpreter, python_reference_us
+
+    info = interpreter()
+    assert info["python"] == sys.version.split()[0] and info["executable"] == sys.executable
+    lib = info["libpython"]
+    assert lib in ("static", "unknown") or ("libpython" in lib and os.path.exists(lib)), lib
+    one = python_reference_us(repeat=1)
+    # at least a ten-nanosecond step, at most a millisecond: a timing, not a constant
+    assert math.isfinite(one) and REFERENCE_STEPS * 0.01 < one < REFERENCE_STEPS * 1000
+
+
 # -- bad input: one line, exit 2, never a traceback ---------------------------------------------
 SIM_TOML = (ROOT / "config" / "bench.sim.toml").read_text()
 
