@@ -260,6 +260,48 @@ def test_emergency_stop_zeroes_every_leg_within_one_loop_period():
     assert state is State.FAULT and cause == "emergency stop requested"
 
 
+def test_a_burst_of_estops_queues_one_zeroing_and_the_loop_keeps_its_period():
+    """600 e-stops at once (a held key, many clients): the zeroing under way serves them all
+    (one set of writes, not 600 queued on the buses), every leg is zeroed within a period as
+    for one, the loop's cycles keep their period, and an e-stop after it zeroes again."""
+    async def go():
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            planned = plan_motion({"preset": "rough", "duration_s": 30}, default_taper_s=2)
+            rt.start(planned.motion, planned.duration_s)
+            await asyncio.sleep(5.3)
+            loop = asyncio.get_running_loop()
+            ok = [leg.channel.stats.ok for leg in rt.legs]
+            t_stop, cycles = loop.time(), rt.stats.cycles
+            for i in range(600):
+                rt.estop(f"client {i}")
+            first = rt.last_estop
+            while any(commanded_rpm(tw) for tw in leg_twins(rt)):
+                await asyncio.sleep(0.0005)
+            zeroed = loop.time() - t_stop
+            await asyncio.sleep(1.0)
+            sent = [leg.channel.stats.ok - n for leg, n in zip(rt.legs, ok)]
+            period_max_ms = rt.stats.summary()["period_max_ms"]
+            ran = rt.stats.cycles - cycles
+            rt.estop("again")
+            again = rt.last_estop
+            while again["zeroed_monotonic_s"] is None:
+                await asyncio.sleep(0.01)
+            return zeroed, first, sent, period_max_ms, ran, again
+    zeroed, first, sent, period_max_ms, ran, again = clock.run(go(), virtual=True)
+    period = 1.0 / CFG.loop.rate_hz
+    assert zeroed <= period, f"speed commands zeroed after {zeroed * 1e3:.1f} ms"
+    assert first["who"] == "client 0" and first["joined"] == 599
+    assert first["drives_zeroed"] == first["drives"] and first["zeroed_monotonic_s"]
+    # over the 1.1 s after the burst each leg did one zeroing (speed 0, servo off) and the
+    # cycles' reads, as after a single e-stop (27 transactions): 600 queued zeroings were
+    # 1200 writes per leg, and the last leg was zeroed 8.3 s after the burst
+    assert all(n < 40 for n in sent), sent
+    # the cycles go on: one slot missed, as a single e-stop's writes miss it
+    assert ran >= 9 and period_max_ms <= 2e3 * period + 1.0, (ran, period_max_ms)
+    assert again is not first and again["who"] == "again" and again["joined"] == 0
+
+
 def test_reset_then_enable_again_after_a_fault():
     async def go():
         async with bench_session(CFG, sim=True) as rt:

@@ -139,6 +139,7 @@ class Runtime(DriveSupervision, Auxiliaries):
         self.stalls = 0
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
+        self._estop_task: asyncio.Task | None = None    # an e-stop's zeroing under way
         self.events: list[dict] = []
         self.safety.listeners.append(lambda tr: self.events.append(tr.as_dict()))
         #: what the operator should know that is not a state change (alarms found, cleared or
@@ -221,13 +222,19 @@ class Runtime(DriveSupervision, Auxiliaries):
         cycle's write phase."""
         self.safety.command("estop", self.now(), who)
         self.speed_cmd_mm_s[:] = 0.0
+        if self._estop_task is not None and not self._estop_task.done():
+            # the zeroing under way serves this one too: a burst of e-stops (a held key, many
+            # clients) queues one set of writes, not one per request, so the buses and the
+            # loop's reads are not starved behind copies of the same command
+            self.last_estop["joined"] += 1
+            return
         #: when the e-stop was taken and when every drive acknowledged its zero speed
-        #: (``time.monotonic()``, the same clock in every process of this host)
+        #: (``time.monotonic()``, the same clock in every process of this host); ``joined``:
+        #: e-stops that came while its zeroing was under way, which it served
         self.last_estop = {"who": who, "requested_monotonic_s": time.monotonic(),
                            "zeroed_monotonic_s": None, "drives_zeroed": 0,
-                           "drives": len(self.drives), "zeroed_after_ms": {}}
-        task = asyncio.get_running_loop().create_task(self._all_off(), name="estop")
-        self._tasks.append(task)
+                           "drives": len(self.drives), "zeroed_after_ms": {}, "joined": 0}
+        self._estop_task = self._spawn(self._all_off(), "estop")
 
     def reset(self, who: str = "") -> asyncio.Task:
         """Clear a latched fault: a task on the loop clears every drive alarm

@@ -117,7 +117,8 @@ async function estop() {
   } catch (err) { toast("e-stop: " + err.message); }
   refreshStatus();
 }
-document.addEventListener("keydown", (ev) => { if (ev.key === "Escape") { ev.preventDefault(); estop(); } });
+// one e-stop per press: a held key's auto-repeat sends nothing more (pressing again does)
+document.addEventListener("keydown", (ev) => { if (ev.key === "Escape") { ev.preventDefault(); if (!ev.repeat) estop(); } });
 
 // -- motion picker ----------------------------------------------------------------------------
 function buildRegularRows() {
