@@ -235,6 +235,41 @@ def test_benchmarks_run_the_bench_in_a_child_process_and_probe_the_host():
     assert probe.result["late_max_ms"] >= probe.result["late_p50_ms"] >= 0.0
 
 
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("sigint", ["default", "ignored"])
+def test_sigterm_ends_a_play_as_ctrl_c_does(tmp_path: Path, sigint: str) -> None:
+    """``kill`` (SIGTERM) during a play: the legs stop and the servos go off as on Ctrl-C,
+    the run closes ``stopped`` (not ``crashed``, its drives left to trip their comm watchdog),
+    the command says why and exits 128 + 15, no traceback; also when the process was started
+    with SIGINT ignored, as a script's background job is."""
+    import signal
+
+    def start() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if sigint == "default" else signal.SIG_IGN)
+
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen([*BENCH, "play", "slight", "--sim", "--fast", "--duration", "900",
+                             "--runs-dir", str(runs)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=start)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(runs.glob("*/samples.sqlite")) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        time.sleep(2.0)                     # into the motion (virtual time runs ahead)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + signal.SIGTERM, (proc.returncode, err)
+    assert err.strip().splitlines()[-1] == "bench: interrupted by SIGTERM", err
+    assert "Traceback" not in err, err
+    [manifest] = runs.glob("*/manifest.json")
+    assert json.loads(manifest.read_text())["outcome"] == "stopped"
+
+
 def test_throughput_figures_carry_the_interpreter_and_a_host_speed_reference():
     """``bench perf sim`` prints its figures beside the interpreter that made them and a fixed
     pure-Python loop timed before and after (the host's speed in those minutes)."""

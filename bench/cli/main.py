@@ -36,6 +36,7 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
 from typing import Callable
 
@@ -72,6 +73,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:            # this process's command (the ``bench`` script, python -m)
+        _end_as_interrupt()
     argv = list(sys.argv[1:] if argv is None else argv)
     # pymodbus logs every timeout at ERROR with a frame dump; seabench reports them itself,
     # naming the bus, unit, device and register
@@ -143,6 +146,30 @@ def _enter_bench_dir(bench_dir: str) -> int:
     return 0
 
 
+#: the signal that ended the command as an interrupt (SIGTERM, SIGHUP; None: Ctrl-C)
+_ended_by: signal.Signals | None = None
+
+
+def _end_as_interrupt() -> None:
+    """SIGTERM and SIGHUP (a ``kill``, a closed terminal, a service manager) end a command as
+    Ctrl-C does: a play stops its legs, switches the servos off, disarms the drives' comm
+    watchdog and closes its run as stopped, instead of dying with the drives left to trip
+    AL020. A signal the process was started ignoring (``nohup``) stays ignored; commands that
+    handle them themselves (``bench engine``, ``bench serve``) install their own later."""
+    def interrupt(signum: int, frame) -> None:
+        global _ended_by
+        _ended_by = signal.Signals(signum)
+        on_int = signal.getsignal(signal.SIGINT)
+        if callable(on_int):       # asyncio's (cancels the main task) or Python's default
+            on_int(signal.SIGINT, frame)
+            return
+        raise KeyboardInterrupt    # SIGINT ignored (a background job of a script)
+
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+            signal.signal(sig, interrupt)
+
+
 def _guard(fn: Callable[[], int], *, command: str = "", verbose: bool = False) -> int:
     """Run one command: bad input becomes one line and status 2, never a traceback."""
     try:
@@ -153,6 +180,13 @@ def _guard(fn: Callable[[], int], *, command: str = "", verbose: bool = False) -
         _drop_stdout()
         return 1
     except KeyboardInterrupt:
+        if _ended_by is not None:
+            # with SIGINT ignored (a script's background job) the interrupt was raised inside
+            # the main task, which asyncio would report at exit as never retrieved: the stop
+            # ran (the command's cleanup did), so that report is noise
+            logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+            print(f"bench: interrupted by {_ended_by.name}", file=sys.stderr)
+            return 128 + _ended_by.value
         print("bench: interrupted", file=sys.stderr)
         return 130
     except Exception as err:  # noqa: BLE001 - the one place every error becomes a message
