@@ -166,6 +166,9 @@ class LoopConfig(_Model):
     silent_cycles: int = Field(3, ge=1, le=100, description="cycles a device may miss before a fault")
     stale_sensor_s: float = Field(0.5, gt=0, le=10, description=(
         "older is not feedback: 10 s spans several model-scale wave periods (Tp/sqrt(50) ~ 1-2 s)"))
+    pose_attitude_tolerance_deg: float = Field(1.0, gt=0, le=30, description=(
+        "Enable is refused while the legs' pose and the attitude sensor differ by more in roll "
+        "or pitch (a leg whose drive lost its PUU origin); above the sensor's mounting error"))
     controller: Literal["fuzzy", "pid"] = "fuzzy"
     taper_s: float = Field(5.0, ge=0, le=120, description="as a motion's own taper_s (bench/motionspec.py)")
     realtime_priority: int = Field(0, ge=0, le=99, description=(

@@ -162,6 +162,32 @@ def test_a_power_cycled_drive_is_re_commissioned_before_any_write():
     assert leg3.holding[P2_30] == RAM_ONLY
 
 
+def test_a_drive_power_cycled_between_sessions_is_not_driven_into_its_end_stop():
+    """leg4's drive power-cycled while no session ran: it counts from zero where its leg stands
+    at mid-stroke. The next session's Enable is refused naming leg4 (its reading disagrees
+    with the attitude sensor by its travel), and nothing moves; the other legs were fine."""
+    sim_cfg, sb = make_simulated(CFG)
+    leg4 = drive_twins(sb)["leg4"]
+
+    async def go():
+        async with bench_session(sim_cfg, simbench=sb) as rt:
+            await enable_and_park(rt)
+        travel_mm = leg4.travel_mm
+        leg4.power_cycle()      # between sessions: P2-30 = 0, PUU re-zeroed at mid-stroke
+        async with bench_session(sim_cfg, simbench=sb) as rt:
+            await asyncio.sleep(1.0)       # a few cycles: legs read, attitude polled
+            with pytest.raises(CommandRefused) as refused:
+                rt.enable("op")
+            await asyncio.sleep(1.0)
+            return travel_mm, str(refused.value), rt.safety.state, leg4.travel_mm, leg4.alarm
+    travel_mm, refused, state, after_mm, alarm = clock.run(go(), virtual=True)
+    assert "enable refused: the legs' pose" in refused and "attitude sensor" in refused
+    assert "leg4, reading 0.0 mm (the others 9" in refused, refused
+    assert "origin is likely lost" in refused, refused
+    assert state is State.DISABLED and alarm == 0
+    assert after_mm == pytest.approx(travel_mm, abs=0.01)       # nothing moved
+
+
 def test_an_exception_reply_is_reported_with_its_code_not_as_silence():
     async def go() -> str:
         async with bench_session(CFG, sim=True) as rt:

@@ -184,7 +184,8 @@ class Runtime(DriveSupervision, Auxiliaries):
                                           else "not commissioned"))
         out += [f"{_alarm_text(n, code)} persists; Reset clears it"
                 for n, code in self.known_alarm.items() if code]
-        return out
+        disagreement = self._pose_disagreement()
+        return out + [disagreement] if disagreement else out
 
     def park(self, who: str = "") -> None:
         self.safety.command("park", self.now(), who)

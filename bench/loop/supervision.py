@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from seabench.controllers import kinematics as kin
 from seabench.drivers.asd_b2 import AsdB2, CommissioningError, alarm_meaning
 from seabench.drivers.errors import EXCEPTION_NAMES, DeviceError, DeviceRejected, SeabenchError
 
@@ -135,6 +136,42 @@ class DriveSupervision:
         self._notice(f"{self.leg_names[i]}: position origin lost (drive power-cycled?): reads "
                      f"{now_mm:.2f} mm, last trusted {last:.2f} mm; continuing from the last "
                      f"trusted position (home the bench to be sure)", "warning")
+
+    def _pose_disagreement(self) -> str:
+        """Why the legs' readings cannot be where the platform stands ('' when they can, or
+        when there is nothing to compare: no fresh attitude reading, a leg not read).
+
+        A drive power-cycled while no session ran counts PUU from where its leg stood at
+        power-up: its reading is off by that leg's travel, and moving to neutral from it
+        drives the leg into its end stop. The attitude sensor sees the top's real roll and
+        pitch; the forward kinematics of the readings give another: when they differ by more
+        than ``[loop] pose_attitude_tolerance_deg`` (the sensor's mounting and noise are a few
+        hundredths of a degree; a leg off by a tenth of its stroke tilts the top by degrees),
+        the leg that differs most from the lengths the sensor's attitude implies is named."""
+        att = self.sensors.get("attitude")
+        if (att is None or att.value is None or att.t_s is None or np.isnan(self.pos_mm).any()
+                or self.now() - att.t_s > self.config.loop.stale_sensor_s):
+            return ""
+        roll, pitch = np.degrees(self.pose_meas[3:5])
+        s_roll, s_pitch = att.value.roll_deg, att.value.pitch_deg
+        off = max(abs(roll - s_roll), abs(pitch - s_pitch))
+        tolerance = self.config.loop.pose_attitude_tolerance_deg
+        if off <= tolerance:
+            return ""
+        seen = self.pose_meas.copy()
+        seen[3:5] = np.radians([s_roll, s_pitch])
+        expect_mm = (np.atleast_2d(kin.inverse_kinematics(self.geom, seen))[0]
+                     - self.geom.leg_min_m) * 1e3
+        i = int(np.argmax(np.abs(self.pos_mm - expect_mm)))
+        others = np.delete(self.pos_mm, i)
+        return (f"the legs' pose (roll {roll:.2f} deg, pitch {pitch:.2f} deg) disagrees with the "
+                f"attitude sensor's (roll {s_roll:.2f} deg, pitch {s_pitch:.2f} deg) by "
+                f"{off:.1f} deg (at most {tolerance:g}, [loop] pose_attitude_tolerance_deg); "
+                f"{self.leg_names[i]}, "
+                f"reading {self.pos_mm[i]:.1f} mm (the others {others.min():.1f} to "
+                f"{others.max():.1f} mm), is furthest from the lengths that attitude gives: its "
+                f"position origin is likely lost (its drive power-cycled with the leg away from "
+                f"its power-up position?); restore the origin (home the legs) before enabling")
 
     def _implausible(self, i: int, fb: Any, t_sample: float) -> str:
         """Why leg ``i``'s decoded feedback cannot be physics ('' when it can)."""
