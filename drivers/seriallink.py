@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import time
 import types
 
@@ -303,9 +304,39 @@ def _write_now(transport: SerialTransport, data: bytes) -> None:
 
 
 def _why(port: str) -> str:
-    """pymodbus swallows the reason a port did not open; ask pyserial for it."""
+    """pymodbus swallows the reason a port did not open; ask pyserial for it, asking for the
+    exclusive lock pymodbus asks for (taken before the port's settings are touched: a port
+    another session holds keeps its line settings)."""
     try:
-        serial.serial_for_url(port).close()
-    except (serial.SerialException, OSError, ValueError) as err:
+        serial.serial_for_url(port, exclusive=True).close()
+    except serial.SerialException as err:
+        if "exclusively lock" in str(err):
+            return (f"in use by another process{_holders(port)}: another bench session, or "
+                    f"another program, has it open (one session per port)")
         return str(err)
-    return "opened on retry (transient failure)"
+    except (OSError, ValueError) as err:
+        return str(err)
+    return "it opens now, so the failure was transient"
+
+
+def _holders(port: str, most: int = 3) -> str:
+    """' (pid N: command, ...)' for the processes that have ``port`` open, from /proc
+    ('' where that cannot be read)."""
+    try:
+        target = os.path.realpath(port)
+        found = []
+        for pid in sorted(p for p in os.listdir("/proc") if p.isdigit()):
+            try:
+                fds = os.listdir(f"/proc/{pid}/fd")
+                if not any(os.path.realpath(f"/proc/{pid}/fd/{fd}") == target for fd in fds):
+                    continue
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip()
+            except OSError:
+                continue
+            found.append(f"pid {pid}: {cmd[:60]}")
+            if len(found) == most:
+                break
+    except OSError:
+        return ""
+    return f" ({'; '.join(found)})" if found else ""

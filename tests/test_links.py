@@ -293,6 +293,35 @@ async def test_serial_link_names_bus_and_port_when_it_cannot_open(tmp_path) -> N
     await link.close()
 
 
+@pytest.mark.pty
+async def test_a_port_another_process_holds_is_refused_naming_the_holder(tmp_path) -> None:
+    """A second session on a port: pymodbus opens ports exclusively, and the refusal says the
+    port is in use and by whom (not a 'transient failure'), without touching the holder's
+    line settings."""
+    import os
+    import termios
+
+    import serial
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    holder = serial.Serial(path, baudrate=115200, exclusive=True)
+    try:
+        before = termios.tcgetattr(holder.fd)
+        link = open_link(f"serial://{path}", name="legs-b")
+        with pytest.raises(ConnectError) as err:
+            await link.open()
+        await link.close()
+        text = str(err.value)
+        assert text.startswith(f"bus legs-b: cannot open serial port {path}: in use by another "
+                               f"process"), text
+        assert f"pid {os.getpid()}:" in text and "one session per port" in text
+        assert termios.tcgetattr(holder.fd) == before        # still 115200 8N1 as it set
+    finally:
+        holder.close()
+        os.close(master)
+        os.close(slave)
+
+
 def test_serial_link_rejects_unknown_options() -> None:
     with pytest.raises(ConfigError, match="unknown option.*speed"):
         open_link("serial:///dev/ttyUSB0?speed=fast")
