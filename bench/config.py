@@ -401,7 +401,32 @@ class BenchConfig(_Model):
         self._check_devices()
         self._check_roles()
         self._check_limits()
+        self._check_rate()
         return self
+
+    def _check_rate(self) -> None:
+        """Each bus carries its drives' cycle (feedback read and speed write each) within a
+        loop period: a faster rate only overruns every cycle (and a play lasts longer than
+        asked), so it is refused with the rate the buses allow."""
+        from seabench.drivers.asd_b2 import CYCLE_PDUS
+        from seabench.drivers.rtu import LineSettings, transaction_s
+        period_s = 1.0 / self.loop.rate_hz
+        for name, bus in self.buses.items():
+            drives = [d for d in self.devices if d.bus == name and d.kind == "asd-b2"
+                      and (d.role in LEG_ROLES or d.role == "load")]
+            if not drives:
+                continue
+            line = LineSettings(bus.baudrate, bus.parity, bus.stopbits)
+            need_s = sum(transaction_s(line, fc, n, silence_s=(d.silence_ms or 0.0) / 1e3,
+                                       response_delay_s=d.response_delay_ms / 1e3)
+                         for d in drives for fc, _, n in CYCLE_PDUS)
+            if need_s > period_s:
+                raise _AtField(("loop", "rate_hz"), (
+                    f"loop.rate_hz {self.loop.rate_hz:g} leaves {period_s * 1e3:.1f} ms per "
+                    f"cycle, but bus {name} needs {need_s * 1e3:.1f} ms of wire time in each "
+                    f"({', '.join(d.name for d in drives)}: a feedback read and a speed write "
+                    f"each at {bus.baudrate} baud, with the drives' silence): at most "
+                    f"{1.0 / need_s:.1f} Hz"))
 
     def _check_ports(self) -> None:
         """Two bus names on one port would hide a duplicate unit from the check below."""

@@ -21,6 +21,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from . import rtu
 from .errors import DeviceError
 from .link import Channel, Commissioned, DeviceSettings
 from .registers import RawBlock, Reg, RegisterMap
@@ -105,6 +106,9 @@ class AsdB2Map(RegisterMap):
 
 M = AsdB2Map
 MONITOR_BLOCK = (M.monitor_1.address, 10)  # P0-09..P0-13 in one FC03, the 10-word maximum
+#: what the loop sends each drive every cycle, (function, address, words): the feedback read
+#: and the speed command (P1-09, int32, one FC16)
+CYCLE_PDUS = ((rtu.READ_HOLDING, *MONITOR_BLOCK), (rtu.WRITE_MULTIPLE, M.speed_cmd_1.address, 2))
 _MONITOR_RAWS = RawBlock(M.monitor_1, 5)   # CM1..CM5: five i32, low word first
 MONITOR_SELECTS = [M.monitor_select_1, M.monitor_select_2, M.monitor_select_3,
                    M.monitor_select_4, M.monitor_select_5]

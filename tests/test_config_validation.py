@@ -238,3 +238,21 @@ def test_a_leg_speed_the_drives_cannot_reach_is_refused():
     msg = refusal(with_value("platform", "leg_speed_max_mm_s", "600"))
     assert ("platform.leg_speed_max_mm_s 600 is more than devices[0] (leg1) can drive: 500 mm/s "
             "at options.max_speed_rpm 3000") in msg
+
+
+def test_a_loop_rate_the_buses_cannot_carry_is_refused_with_the_rate_they_allow():
+    """50 Hz leaves 20 ms a cycle; two ASD-B2s on a bus need their feedback read and speed
+    write, each after the drive's 10 ms silence: refused at the rate's line, naming the bus
+    and the fastest rate (the theoretical one); 14 Hz fits, and a slower line allows less."""
+    msg = refusal(with_value("loop", "rate_hz", "50.0"))
+    assert msg.startswith(f"bench.toml:{line_of(SIM, 'rate_hz')}: loop.rate_hz 50 leaves 20.0 ms")
+    m = re.search(r"bus (legs-\w) needs ([\d.]+) ms of wire time in each \((leg\d, leg\d): "
+                  r".* at most ([\d.]+) Hz", msg)
+    assert m, msg
+    need_ms, most_hz = float(m.group(2)), float(m.group(4))
+    assert 20.0 < need_ms < 100.0 and most_hz == pytest.approx(1e3 / need_ms, abs=0.1)
+    assert parse_config(with_value("loop", "rate_hz", "14.0"), "bench.toml").loop.rate_hz == 14.0
+    slow = SIM.replace("baudrate = 115200", "baudrate = 19200")
+    assert "baudrate = 19200" in slow
+    slower = refusal(with_value("loop", "rate_hz", "10.0", slow))
+    assert "at 19200 baud" in slower and "at most" in slower

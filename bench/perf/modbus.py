@@ -36,6 +36,7 @@ from typing import Any
 import pymodbus
 
 from seabench.drivers import rtu
+from seabench.drivers.asd_b2 import CYCLE_PDUS as ASD_B2_CYCLE_PDUS
 from seabench.drivers.errors import DeviceError
 from seabench.drivers.link import DeviceSettings, Link, open_link
 from seabench.drivers.rtu import LineSettings
@@ -44,8 +45,7 @@ from seabench.bench.config import BenchConfig, load_config
 
 #: Requests per device per control cycle: (function, address, words), as the drivers send.
 CYCLE_PDUS: dict[str, list[tuple[int, int, int]]] = {
-    "asd-b2": [(rtu.READ_HOLDING, 0x0012, 10),      # P0-09..P0-13 monitors
-               (rtu.WRITE_MULTIPLE, 0x0112, 2)],    # P1-09 speed command, int32 low word first
+    "asd-b2": list(ASD_B2_CYCLE_PDUS),              # P0-09..P0-13 monitors, P1-09 speed
     "wt901c485": [(rtu.READ_HOLDING, 0x0034, 13)],  # acc, gyro, mag, angles, temperature
     "laser": [(rtu.READ_HOLDING, 0x0000, 2)],       # generic profile: int32 distance
     "strain": [(rtu.READ_HOLDING, 0x0000, 2)],      # two i16 channels
