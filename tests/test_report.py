@@ -109,6 +109,23 @@ def test_report_is_self_contained_with_figures(run_dir, capsys):
     assert capsys.readouterr().out.strip() == str(path)
 
 
+def test_the_report_of_a_killed_run_says_crashed_with_its_samples(run_dir, tmp_path):
+    """A recorder killed mid-run leaves its manifest saying running, no stop time and no
+    count: the report says what ``bench runs show`` says (crashed, its real sample count)."""
+    import shutil
+    killed = tmp_path / run_dir.name
+    shutil.copytree(run_dir, killed, ignore=shutil.ignore_patterns("report.html"))
+    man = json.loads((killed / "manifest.json").read_text())
+    man.update(outcome="running", stopped_utc=None, sample_count=None)
+    (killed / "manifest.json").write_text(json.dumps(man))
+    with RunReader(killed) as run:
+        summary = run.summary()
+    assert summary.outcome == "crashed" and summary.sample_count > 100
+    html = write_run_report(killed).read_text()
+    assert "outcome <b>crashed</b>" in html and f"{summary.sample_count} samples" in html
+    assert "outcome <b>running</b>" not in html and "None samples" not in html
+
+
 @pytest.fixture(scope="module")
 def moderate_run(tmp_path_factory):
     """A 45 s moderate-sea play on the default simulated bench (the dynamic plant)."""

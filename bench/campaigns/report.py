@@ -327,8 +327,14 @@ def validation_note(validation: dict | None) -> str:
 
 
 def _load_run(run_dir: Path) -> tuple[dict, dict, dict, list]:
+    """(manifest, arrays, metrics, events) of a run; the manifest's outcome, stop time and
+    sample count as the reader finds them (a killed recorder's manifest still says running,
+    stopped None: the run is crashed, stopped at its writer's last heartbeat)."""
     with RunReader(run_dir) as run:
-        return run.manifest, run.arrays(), _metrics(run_dir), run.events()
+        s = run.summary()
+        man = {**run.manifest, "outcome": s.outcome, "stopped_utc": s.stopped_utc,
+               "sample_count": s.sample_count}
+        return man, run.arrays(), _metrics(run_dir), run.events()
 
 
 def _metrics(run_dir: Path) -> dict:
