@@ -107,6 +107,39 @@ def test_text_output_names_the_run(tmp_path):
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.startswith("run: "))
     assert [p.name for p in runs_in(tmp_path)] == [line.split()[1]]
+    assert not [x for x in r.stdout.splitlines() if x.startswith("link ")]   # all clean
+
+
+def test_text_output_shows_a_link_that_needed_retries():
+    """CRC errors on one drive's replies: the retries keep the play going, and the text says
+    which device, how many of its transactions were clean and what went wrong."""
+    from seabench.bench.cli.play import explain_nulls, format_result
+    from seabench.bench.loop.session import play
+    from seabench.bench.store.run_record import json_clean
+    from seabench.sim.bus import corrupt_crc
+    cfg = load_config()
+    planned = plan_motion({"preset": "moderate", "duration_s": 22.0}, default_taper_s=1.0)
+
+    async def go():
+        async with bench_session(cfg, sim=True) as rt:
+            await enable_and_park(rt)
+            leg2, bus = rt.simbench.twins["leg2"], rt.simbench.buses[rt.devices.bus_of("leg2")]
+            replies = [0]
+
+            def every_twentieth(unit: int, reply: bytes) -> bytes:   # a marginal link
+                if unit == leg2.unit:
+                    replies[0] += 1
+                    if replies[0] % 20 == 0 and replies[0] <= 160:
+                        return corrupt_crc(1)(unit, reply)
+                return reply
+            bus.manipulator = every_twentieth
+            return await play(rt, planned)
+    result = clock.run(go(), virtual=True)
+    assert result["state"] == "parked"
+    text = format_result(explain_nulls(json_clean(result)))
+    [line] = [x for x in text.splitlines() if x.startswith("link ")]
+    assert line.startswith("link leg2 (legs-a): ") and "8 retries" in line, line
+    assert "8 bad frames" in line and "transactions ok" in line, line
 
 
 # -- a steady window too short to measure is refused --------------------------------------------

@@ -329,7 +329,25 @@ def format_result(result: dict) -> str:
     lp = result["loop"]
     lines.append(f"loop: {lp['rate_hz']:g} Hz, period p99 {lp['period_p99_ms']:.2f} ms, "
                  f"period error p99 {lp['period_error_p99_ms']:.3f} ms, overruns {lp['overruns']}")
+    lines += _link_lines(lp.get("devices") or {})
     return "\n".join(lines)
+
+
+#: the transaction counters of a device that mean its link was not clean
+LINK_TROUBLE = ("timeouts", "bad_frames", "exceptions", "retries", "late_replies")
+
+
+def _link_lines(devices: dict) -> list[str]:
+    """A line per device whose transactions were not all clean (the play went on, the
+    retries hid it): its counts and its last error, so a marginal link is seen."""
+    lines = []
+    for name, d in devices.items():
+        trouble = [f"{d[k]} {k.replace('_', ' ')}" for k in LINK_TROUBLE if d.get(k)]
+        if trouble:
+            lines.append(f"link {name} ({d['bus']}): {d['ok']} of {d['transactions']} "
+                         f"transactions ok; " + ", ".join(trouble)
+                         + (f"; last: {d['last_error']}" if d.get("last_error") else ""))
+    return lines
 
 
 def _iteration_lines(result: dict) -> list[str]:
