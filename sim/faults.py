@@ -295,6 +295,7 @@ def _alarm_number(target: str, alarm: Any) -> int:
     """``AL006``, ``al6`` or ``6`` -> 6 (the AL number as the drive shows it)."""
     text = str(alarm).strip().upper().removeprefix("AL")
     if not text.isdigit() or not 1 <= int(text) <= 999:
-        raise FaultError(f"{target}: alarm: {alarm!r} is not an alarm number (e.g. AL006 or 6)")
+        raise FaultError(f"{target}: alarm: {alarm!r} is not an alarm number: AL001..AL999 "
+                         f"or 1..999 (e.g. AL006 or 6)")
     return int(text)
 

@@ -232,3 +232,18 @@ def test_bench_sim_fault_against_bench_sim_serve(tmp_path) -> None:
     finally:
         server.stop()
     assert not (tmp_path / "control.sock").exists()
+
+
+def test_sim_serve_makes_its_link_dir_and_refuses_a_file(tmp_path) -> None:
+    """``--link-dir`` that does not exist yet is made (parents too), as the README's
+    ``/tmp/bench`` example expects; a file there is refused naming it, exit 2."""
+    from seabench.bench.cli.sim import _link_dir
+    nested = tmp_path / "a" / "b"
+    assert _link_dir(str(nested)) == nested and nested.is_dir()
+    assert _link_dir(str(nested)) == nested                      # exists: fine
+    f = tmp_path / "afile"
+    f.write_text("")
+    r = _cli("serve", "--link-dir", str(f))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"bench: {f}: --link-dir: not a folder (the pty links and " \
+                               f"bench.toml go in one)"

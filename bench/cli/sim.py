@@ -104,7 +104,7 @@ def main_sim(argv: list[str]) -> int:
                            commissioned=not args.factory)
     out = sys.stdout
     if args.link_dir:
-        config_path = write_pty_config(cfg, Path(args.link_dir))
+        config_path = write_pty_config(cfg, _link_dir(args.link_dir))
         out = _AnnounceAfterControl(sys.stdout, f"config {config_path}")
     stop = threading.Event()
     if args.until_stdin_closes:
@@ -199,6 +199,21 @@ def pty_config_text(cfg: BenchConfig, link_dir: Path) -> str:
         raise ConfigError("cannot set simulated = false (write it as a top-level line)",
                           file=cfg.source)
     return text
+
+
+def _link_dir(text: str) -> Path:
+    """``--link-dir``, created (with its parents) when it does not exist; ConfigError naming
+    it when it is not a folder or cannot be made."""
+    path = Path(text).expanduser()
+    if path.exists() and not path.is_dir():
+        raise ConfigError("--link-dir: not a folder (the pty links and bench.toml go in one)",
+                          file=text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--link-dir: cannot create the folder: {err.strerror}",
+                          file=text) from None
+    return path
 
 
 def write_pty_config(cfg: BenchConfig, link_dir: Path) -> Path:
