@@ -188,6 +188,32 @@ def test_a_drive_power_cycled_between_sessions_is_not_driven_into_its_end_stop()
     assert after_mm == pytest.approx(travel_mm, abs=0.01)       # nothing moved
 
 
+def test_reset_names_a_drive_it_could_not_reach():
+    """leg5 silent after a fault: Reset clears what it can and says that leg5's alarm was
+    neither read nor cleared (re-commissioning), so the refused Enable after it is no
+    surprise; once leg5 answers again, Reset and Enable park the bench."""
+    async def go():
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            leg5 = rt.simbench.twins["leg5"]
+            leg5.silent = True
+            await wait_for(rt, {State.FAULT}, 2.0)
+            await until(lambda: not rt.devices.drivers["leg5"].commissioned, 5.0)
+            report = await rt.reset("op")
+            with pytest.raises(CommandRefused) as refused:
+                rt.enable("op")
+            leg5.silent = False
+            await until(lambda: rt.devices.drivers["leg5"].commissioned, 10.0)
+            await rt.reset("op")
+            await enable_and_park(rt, timeout_s=20.0)
+            return report, str(refused.value), rt.safety.state
+    report, refused, state = clock.run(go(), virtual=True)
+    [line] = [x for x in report if x.startswith("leg5: ")]
+    assert line.startswith("leg5: alarm not read nor cleared: ") and "Enable waits" in line
+    assert "leg5: not commissioned" in refused or "leg5: re-commissioning" in refused, refused
+    assert state is State.PARKED
+
+
 def test_an_exception_reply_is_reported_with_its_code_not_as_silence():
     async def go() -> str:
         async with bench_session(CFG, sim=True) as rt:

@@ -49,7 +49,13 @@ class DriveSupervision:
         lines: list[str] = []
 
         async def clear(name: str, drv: AsdB2) -> None:
-            if not drv.commissioned:
+            if not drv.commissioned:    # reset is not a fix for it: say so, Enable waits
+                why = ("being re-commissioned (it or its bus not answering yet)"
+                       if name in self._commissioning else
+                       "not commissioned (silent, or its bus lost: commissioned again once it "
+                       "answers)")
+                lines.append(self._notice(f"{name}: alarm not read nor cleared: {why}; Enable "
+                                          f"waits for it", "warning"))
                 return
             try:
                 code, _ = await drv.read_alarm()
