@@ -130,15 +130,28 @@ def _simple(name: str, doc: str):
             t0 = time.monotonic()
             result = getattr(client, name)(client.user)
             took_ms = (time.monotonic() - t0) * 1e3
-            state = client.state()
+            unread = ""
+            try:
+                state = client.state()
+            except EngineError as err:
+                if name != "estop":
+                    raise
+                # the e-stop was served (an engine full of clients serves only e-stops):
+                # it is done even when the state cannot be read after it
+                state, unread = None, str(err)
             out = {"command": name, "state": state, "reply_ms": round(took_ms, 2)}
             if name == "reset" and result:
                 out["report"] = result
             if name == "estop":
                 out["sent_monotonic_s"] = t0
-                out["last_estop"] = client.status().get("last_estop")
+                out["last_estop"] = None if unread else client.status().get("last_estop")
+                if unread:
+                    out["state_unread"] = unread
             if args.json:
                 print(json.dumps(json_clean(out), allow_nan=False))
+            elif unread:
+                print(f"bench {name}: done (the engine took it); its state could not be read "
+                      f"after it: {unread}")
             else:
                 print(f"bench {name}: done, state {state}")
                 for line in out.get("report") or []:

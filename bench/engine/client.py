@@ -10,8 +10,10 @@
 return values and exceptions (``CommandRefused``, ``PreflightError``, ``ConfigError``), so the
 dashboard drives either one alike, plus what a web process needs of it (``events``,
 ``telemetry`` as a latest-value slot fed by a background subscription, ``open``/``close``).
-Calls are thread-safe: each takes an idle connection from a small pool (or opens one), so an
-e-stop never waits behind another client's pre-flight.
+Calls are thread-safe: each takes an idle connection from a bounded pool (``POOL_SIZE``; a
+caller beyond it waits for one, within its call timeout), so one client can never fill the
+engine's ``MAX_CLIENTS``; the e-stop has a connection of its own, outside the pool, so it never
+waits behind another call's pre-flight or a pool that is all in use.
 """
 from __future__ import annotations
 
@@ -28,8 +30,8 @@ from typing import Any, Callable, Iterator
 from seabench.bench.loop.safety import CommandRefused
 from seabench.bench.store.runread import MANIFEST_FILE
 
-from .protocol import (MAX_MESSAGE_BYTES, EngineError, EngineInfo, decode, encode, raise_error,
-                       read_runtime_file)
+from .protocol import (MAX_CLIENTS, MAX_MESSAGE_BYTES, EngineError, EngineInfo, decode, encode,
+                       raise_error, read_runtime_file)
 from .service_views import LatestValue
 
 #: a command's reply (a start's pre-flight takes up to a few seconds, a reset waits for drives)
@@ -37,6 +39,14 @@ CALL_TIMEOUT_S = 30.0
 #: how long past a motion's planned length a submitted play may take to be closed (taper out,
 #: metrics, closing the recording): what the clients waiting for a run allow
 FINISH_MARGIN_S = 120.0
+#: connections one client keeps to the engine for its calls, in use or idle. Why a bound: the
+#: dashboard calls from a thread per HTTP request, and a connection per concurrent call kept
+#: idle forever once filled the engine's MAX_CLIENTS (32), which then refused the CLI's e-stop.
+#: Eight serve the dashboard's concurrency (the engine runs four commands at once anyway) and
+#: leave most of the engine's slots to the CLI, scripts and a second dashboard; a client holds
+#: at most POOL_SIZE + 3 (the telemetry stream, the control lease's, the e-stop's).
+POOL_SIZE = 8
+assert POOL_SIZE <= MAX_CLIENTS // 4, "one client must leave most engine slots to the others"
 
 
 def local_user() -> str:
@@ -58,16 +68,19 @@ class _Connection:
         self.file = self.sock.makefile("rb")
         self.ids = itertools.count(1)
 
-    def call(self, cmd: str, args: dict, timeout_s: float) -> Any:
+    def request(self, cmd: str, args: dict, timeout_s: float) -> dict[str, Any]:
+        """One request and its reply line; raises OSError/EngineError when the connection is
+        no longer usable (then close it: a reply may still be on its way)."""
         mid = next(self.ids)
         self.sock.settimeout(timeout_s)
         self.sock.sendall(encode({"id": mid, "cmd": cmd, "args": args}))
         reply = self.read()
         if reply.get("id") not in (mid, None):
             raise EngineError(f"reply {reply.get('id')} to request {mid}")
-        if not reply.get("ok"):
-            raise_error(reply.get("error") or {})
-        return reply.get("result")
+        return reply
+
+    def call(self, cmd: str, args: dict, timeout_s: float) -> Any:
+        return _result(self.request(cmd, args, timeout_s))
 
     def read(self) -> dict[str, Any]:
         line = self.file.readline(MAX_MESSAGE_BYTES + 1)
@@ -79,6 +92,18 @@ class _Connection:
         with contextlib.suppress(OSError):
             self.file.close()
             self.sock.close()
+
+
+def _result(reply: dict[str, Any]) -> Any:
+    if not reply.get("ok"):
+        raise_error(reply.get("error") or {})
+    return reply.get("result")
+
+
+def _reusable(reply: dict[str, Any]) -> bool:
+    """A reply to our request (its id) leaves the connection usable; one without an id is the
+    engine refusing the connection or the line (busy, too long), and it closes after it."""
+    return reply.get("id") is not None
 
 
 class RemoteEvents:
@@ -114,7 +139,13 @@ class EngineClient:
         self.telemetry_rate_hz = 20.0
         self.events = RemoteEvents(self)
         self._idle: list[_Connection] = []
+        self._open = 0  # pool connections open (idle or in use, or being opened)
         self._lock = threading.Lock()
+        self._freed = threading.Condition(self._lock)
+        self._control_conn: _Connection | None = None
+        self._control_lock = threading.Lock()  # its requests one at a time, apart from the pool
+        self._estop_conn: _Connection | None = None
+        self._estop_lock = threading.Lock()  # one e-stop in flight per client
         self._feed: threading.Thread | None = None
         self._closing = threading.Event()
         self.connected = threading.Event()
@@ -126,29 +157,69 @@ class EngineClient:
         except OSError as err:
             raise EngineError(f"cannot reach the engine at {self.info.socket}: "
                               f"{err.strerror or err} (is `bench engine` running?)") from None
-        conn.call("hello", {"client": self.kind, "user": self.user}, self.timeout_s)
+        try:
+            conn.call("hello", {"client": self.kind, "user": self.user}, self.timeout_s)
+        except BaseException:
+            conn.close()  # refused (engine busy) or broken: never kept
+            raise
         return conn
 
-    def call(self, cmd: str, timeout_s: float | None = None, **args: Any) -> Any:
-        """One command; raises what the engine raised, or EngineError if it is gone."""
-        with self._lock:
-            conn = self._idle.pop() if self._idle else None
-        if conn is None:
-            conn = self._connect()
+    def _take(self, cmd: str, timeout_s: float) -> _Connection:
+        """An idle pool connection, else a new one while fewer than POOL_SIZE are open, else
+        wait for one to come back (at most ``timeout_s``: then EngineError)."""
+        deadline = time.monotonic() + timeout_s
+        with self._freed:
+            while not self._idle and self._open >= POOL_SIZE:
+                left_s = deadline - time.monotonic()
+                if left_s <= 0:
+                    raise EngineError(
+                        f"engine client busy: {cmd} waited {timeout_s:g} s for a connection, "
+                        f"all {POOL_SIZE} of this client's connections are in use (at most "
+                        f"{POOL_SIZE} per client, of the engine's {MAX_CLIENTS})")
+                self._freed.wait(left_s)
+            if self._idle:
+                return self._idle.pop()
+            self._open += 1
         try:
-            result = conn.call(cmd, args, timeout_s or self.timeout_s)
-        except (OSError, EngineError) as err:
+            return self._connect()
+        except BaseException:
+            self._give_back(None)
+            raise
+
+    def _give_back(self, conn: _Connection | None, usable: bool = False) -> None:
+        """Return a connection to the pool, or close it (broken, refused, or the client
+        closing); either way a waiting caller may go on."""
+        with self._freed:
+            if conn is not None and usable and not self._closing.is_set():
+                self._idle.append(conn)
+                conn = None
+            else:
+                self._open -= 1
+            self._freed.notify()
+        if conn is not None:
             conn.close()
+
+    def call(self, cmd: str, timeout_s: float | None = None, **args: Any) -> Any:
+        """One command; raises what the engine raised, or EngineError if it is gone or
+        this client's connections stay busy for the whole timeout."""
+        timeout_s = timeout_s or self.timeout_s
+        t0 = time.monotonic()
+        conn = self._take(cmd, timeout_s)
+        # the wait for a connection counts against the call's timeout (small floor: a
+        # connection just taken gets a chance to answer)
+        reply_s = max(timeout_s - (time.monotonic() - t0), min(timeout_s, 1.0))
+        try:
+            reply = conn.request(cmd, args, reply_s)
+        except (OSError, EngineError) as err:
+            self._give_back(conn)
             if isinstance(err, EngineError):
                 raise
             raise EngineError(f"engine connection lost during {cmd}: {err}") from None
         except BaseException:
-            with self._lock:
-                self._idle.append(conn)  # a refused command leaves the connection usable
+            self._give_back(conn)  # interrupted mid-request: its reply may still come
             raise
-        with self._lock:
-            self._idle.append(conn)
-        return result
+        self._give_back(conn, usable=_reusable(reply))  # a refused command leaves it usable
+        return _result(reply)
 
     # -- what a BenchService offers -------------------------------------------------------
     def open(self, timeout_s: float = 10.0) -> "EngineClient":
@@ -165,10 +236,20 @@ class EngineClient:
 
     def close(self) -> None:
         self._closing.set()
-        with self._lock:
+        with self._freed:
             idle, self._idle = self._idle, []
+            self._open -= len(idle)
+            self._freed.notify_all()
         for conn in idle:
             conn.close()
+        with self._control_lock:
+            control, self._control_conn = self._control_conn, None
+        if control is not None:
+            control.close()
+        with self._estop_lock:
+            estop, self._estop_conn = self._estop_conn, None
+        if estop is not None:
+            estop.close()
 
     def __enter__(self) -> "EngineClient":
         return self
@@ -195,7 +276,35 @@ class EngineClient:
         self.call("stop", who=who)
 
     def estop(self, who: str = "") -> None:
-        self.call("estop", who=who)
+        """On this client's e-stop connection, never the pool: a pool whose connections are
+        all in use (slow pre-flights, a burst of requests) cannot delay or refuse it. The
+        connection is opened on first use and kept; a broken one (the engine restarted, or
+        served this e-stop beyond its client limit and closed) is replaced and the e-stop
+        sent again, which is harmless (a second e-stop only latches the fault again)."""
+        if not self._estop_lock.acquire(timeout=self.timeout_s):
+            raise EngineError(f"e-stop: another e-stop of this client is still unanswered "
+                              f"after {self.timeout_s:g} s")
+        try:
+            for attempt in range(2):
+                conn, fresh = self._estop_conn, self._estop_conn is None
+                if conn is None:
+                    conn = self._estop_conn = self._connect()
+                try:
+                    reply = conn.request("estop", {"who": who}, self.timeout_s)
+                except (OSError, EngineError) as err:
+                    conn.close()
+                    self._estop_conn = None
+                    if fresh or attempt:
+                        raise EngineError(f"engine connection lost during estop: {err}") \
+                            from None
+                    continue  # a kept connection gone stale: once more on a new one
+                if not _reusable(reply):
+                    conn.close()
+                    self._estop_conn = None
+                _result(reply)
+                return
+        finally:
+            self._estop_lock.release()
 
     def reset(self, who: str = "") -> list[str]:
         """The report: a line per drive alarm, cleared or persisting."""
@@ -225,16 +334,20 @@ class EngineClient:
 
     def _control_conn_call(self, cmd: str, **args: Any) -> Any:
         """On the one connection the engine ties the lease to (it drops with the dashboard)."""
-        with self._lock:
-            if getattr(self, "_control_conn", None) is None:
+        with self._control_lock:
+            if self._control_conn is None:
                 self._control_conn = self._connect()
             conn = self._control_conn
-        try:
-            return conn.call(cmd, args, self.timeout_s)
-        except (OSError, EngineError):
-            conn.close()
-            self._control_conn = None
-            raise
+            try:
+                reply = conn.request(cmd, args, self.timeout_s)
+            except (OSError, EngineError):
+                conn.close()
+                self._control_conn = None
+                raise
+            if not _reusable(reply):
+                conn.close()
+                self._control_conn = None
+        return _result(reply)
 
     # -- waiting for the bench ------------------------------------------------------------
     def wait_state(self, want: str, timeout_s: float, poll_s: float = 0.1,

@@ -13,6 +13,10 @@ at a time per connection:
 ``{"telemetry": FRAME, "seq": N}`` lines at the telemetry rate, newest only (a slow reader
 skips frames, it never queues them), until the client closes.
 
+A reply with ``"id": null`` answers no request: the engine could not read the line, or it
+refuses the connection (``engine busy``: ``MAX_CLIENTS`` are connected, and beyond them only an
+``estop`` is served, then closed); clients close a connection that got one.
+
 Why a Unix socket, not loopback TCP with the operator token: its file permissions (0600 in a
 0700 folder) admit exactly the local user who runs the engine, which is the trust the CLI
 needs, with no token to hand to every shell and script; it is not reachable from the
@@ -50,7 +54,9 @@ RUNTIME_FILE = "engine.json"
 LOCK_FILE = "engine.lock"
 #: one message (a request with a motion profile's or a campaign's content, or a reply)
 MAX_MESSAGE_BYTES = 8 * 1024 * 1024
-#: clients at once (the dashboard holds two connections; every CLI command one, briefly)
+#: clients at once (a dashboard holds at most 11: its client's pool of 8, the telemetry stream,
+#: the control lease's and the e-stop's; every CLI command one or two, briefly). Beyond it the
+#: engine refuses every request but the e-stop, which is always allowed (bench/engine/server.py)
 MAX_CLIENTS = 32
 
 

@@ -10,7 +10,8 @@ loop: every command is a blocking ``BenchService`` call made from a worker threa
 service marshals it into the loop as one callback), telemetry is read from the service's
 latest-value slot, and status is built from the runtime's state outside the loop (and shared
 between callers for 0.25 s). The e-stop has a thread of its own, so it never waits behind a
-pre-flight or a reset in progress.
+pre-flight or a reset in progress, and a slot of its own beyond ``MAX_CLIENTS``: a connection
+over the limit is still read, and served if its request is an e-stop (see ``_over_limit``).
 
 ``bench serve`` and ``make run`` start an engine for you when none serves the bench (in its
 own session: a crash or restart of the web process leaves it and any running motion alone)
@@ -51,6 +52,13 @@ MOVING = (State.RUNNING, State.TAPERING_OUT)
 #: what the dashboard logs in the engine's event log: the control lease, refused requests
 #: (its token and lease checks), and who pressed the e-stop from where
 DASHBOARD_EVENTS = {"control", "refused", "estop"}
+#: connections beyond MAX_CLIENTS read at once, each for at most OVER_LIMIT_READ_S, to serve an
+#: e-stop among them (the e-stop is always allowed, even when idle or slow clients hold every
+#: slot); the cap and the deadline keep a flood of them from costing more than a few sockets
+OVER_LIMIT_MAX = 8
+OVER_LIMIT_READ_S = 2.0
+#: a refusal is logged at most this often (with the count since the last), not once per flood
+REFUSAL_LOG_PERIOD_S = 5.0
 
 
 class Engine:
@@ -62,6 +70,11 @@ class Engine:
         self.clients = 0
         self._control: dict[int, str] = {}  # connection id -> lease holder it reported
         self._next_conn = 0
+        self.over_limit = 0          # connections beyond MAX_CLIENTS being read now
+        self.refused = 0             # connections refused as busy, since the engine started
+        self.over_limit_estops = 0   # e-stops served beyond MAX_CLIENTS
+        self._refusals_logged = 0
+        self._refusal_logged_s = float("-inf")
         self._pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="engine-cmd")
         self._estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="engine-estop")
         self._server: asyncio.AbstractServer | None = None
@@ -98,9 +111,7 @@ class Engine:
         self._next_conn += 1
         conn, client = self._next_conn, {"kind": "cli", "user": ""}
         if self.clients >= MAX_CLIENTS:
-            writer.write(encode({"id": None, "ok": False, "error": {
-                "type": "EngineError", "message": f"engine busy: {MAX_CLIENTS} clients connected"}}))
-            writer.close()
+            await self._over_limit(reader, writer, conn)
             return
         self.clients += 1
         try:
@@ -141,6 +152,78 @@ class Engine:
                                         "control lease no longer binds the CLI", severity="warning")
             with contextlib.suppress(Exception):
                 writer.close()
+
+    async def _over_limit(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                          conn: int) -> None:
+        """A connection while MAX_CLIENTS are open: the e-stop is always allowed, so read its
+        first request (after an optional ``hello``, which the clients send first) within
+        OVER_LIMIT_READ_S, serve it if it is ``estop`` and close; anything else (another
+        command, nothing in time, more than OVER_LIMIT_MAX such connections at once) gets the
+        busy error and is closed. Never counted in ``clients``: it holds no slot."""
+        client = {"kind": "cli", "user": ""}
+        try:
+            if self.over_limit >= OVER_LIMIT_MAX:
+                self._refuse(writer, f"and {OVER_LIMIT_MAX} more being read")
+                return
+            self.over_limit += 1
+            try:
+                deadline = asyncio.get_running_loop().time() + OVER_LIMIT_READ_S
+                for first in (True, False):
+                    left_s = deadline - asyncio.get_running_loop().time()
+                    try:
+                        line = await asyncio.wait_for(reader.readline(), max(left_s, 0.0))
+                    except asyncio.TimeoutError:
+                        self._refuse(writer, f"no e-stop within {OVER_LIMIT_READ_S:g} s")
+                        return
+                    except (ValueError, asyncio.LimitOverrunError):
+                        self._refuse(writer, "request too long")
+                        return
+                    if not line:
+                        return
+                    try:
+                        msg = decode(line)
+                    except EngineError:
+                        self._refuse(writer, "not a protocol message")
+                        return
+                    cmd, args, mid = msg.get("cmd"), msg.get("args") or {}, msg.get("id")
+                    if cmd == "hello" and first:
+                        client = {"kind": str(args.get("client", "cli"))[:20],
+                                  "user": str(args.get("user", ""))[:64]}
+                        writer.write(encode({"id": mid, "ok": True, "result": self.info()}))
+                        await writer.drain()
+                        continue
+                    if cmd != "estop":
+                        self._refuse(writer, f"{cmd!r} is not an e-stop")
+                        return
+                    self.over_limit_estops += 1
+                    log.warning("engine: e-stop from %s beyond the %d-client limit, served",
+                                client["kind"], MAX_CLIENTS)
+                    writer.write(encode(await self._reply(mid, cmd, args, client, conn)))
+                    await writer.drain()
+                    return
+                self._refuse(writer, "a second hello")
+            finally:
+                self.over_limit -= 1
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            with contextlib.suppress(Exception):
+                writer.close()
+
+    def _refuse(self, writer: asyncio.StreamWriter, why: str) -> None:
+        """The busy error (id null: the client closes after it), counted and logged."""
+        self.refused += 1
+        writer.write(encode({"id": None, "ok": False, "error": {
+            "type": "EngineError",
+            "message": f"engine busy: {self.clients} clients connected (at most {MAX_CLIENTS}; "
+                       f"beyond that only an e-stop is served)"}}))
+        now_s = time.monotonic()
+        if now_s - self._refusal_logged_s >= REFUSAL_LOG_PERIOD_S:
+            log.warning("engine busy: refused a connection (%s); %d refused since the last such "
+                        "line, %d since start; %d clients connected, at most %d", why,
+                        self.refused - self._refusals_logged, self.refused, self.clients,
+                        MAX_CLIENTS)
+            self._refusals_logged, self._refusal_logged_s = self.refused, now_s
 
     async def _reply(self, mid: Any, cmd: Any, args: dict, client: dict, conn: int) -> dict:
         try:
@@ -231,6 +314,8 @@ class Engine:
     def info(self) -> dict[str, Any]:
         s = self.service
         return {"pid": os.getpid(), "socket": self.socket, "clients": self.clients,
+                "max_clients": MAX_CLIENTS, "refused": self.refused,
+                "over_limit_estops": self.over_limit_estops,
                 "control_holder": self.control_holder(), "runs_dir": str(s.runs_dir),
                 "campaigns_dir": str(s.campaigns_dir), "simulated": bool(s.sim or s.cfg.simulated),
                 "rate_hz": s.cfg.loop.rate_hz, "telemetry_rate_hz": s.telemetry_rate_hz,
