@@ -54,6 +54,8 @@ class EventLog:
 
     ALARM = "alarm"
     SEVERITIES = ("info", "warning", "alarm")
+    #: an alarm repeating the newest one within this is counted on it, not kept again (s)
+    REPEAT_WINDOW_S = 60.0
 
     def __init__(self, maxlen: int = 2000, alarms_maxlen: int = 1000) -> None:
         self._lock = threading.Lock()
@@ -75,19 +77,36 @@ class EventLog:
             event = {"id": self._next_id, "wall_s": now, "utc": _utc(now), "t_s": t_s,
                      "kind": kind, "severity": severity, "who": who, "text": text,
                      "needs_ack": needs_ack, "acked_by": None, "acked_utc": None}
-            self._next_id += 1
             if self.is_alarm(event):
-                self._keep_alarm(event)
+                kept = self._keep_alarm(event)
+                if kept is not event:       # counted on the alarm it repeats (no new id)
+                    return dict(kept)
             else:
                 self._events.append(event)
+            self._next_id += 1
         log.info("%s %s%s", kind, text, f" (by {who})" if who else "")
         return event
 
-    def _keep_alarm(self, event: dict[str, Any]) -> None:
+    def _keep_alarm(self, event: dict[str, Any]) -> dict[str, Any]:
+        """Keep ``event`` among the alarms; one that repeats the newest unacknowledged alarm
+        (same kind and text, within ``REPEAT_WINDOW_S``: a burst of e-stops, a held key) is
+        counted on it instead (``repeats``, ``last_utc``, the last ``who``), so a flood cannot
+        push the other alarms out. Returns the entry that holds it."""
+        last = self._alarms[-1] if self._alarms else None
+        if (last is not None and last["acked_by"] is None and last["kind"] == event["kind"]
+                and last["text"] == event["text"]
+                and event["wall_s"] - last.get("last_wall_s", last["wall_s"])
+                <= self.REPEAT_WINDOW_S):
+            last["repeats"] = last.get("repeats", 0) + 1
+            last["last_wall_s"], last["last_utc"] = event["wall_s"], event["utc"]
+            if event["who"]:
+                last["last_who"] = event["who"]
+            return last
         if len(self._alarms) >= self._alarms_maxlen:
             acked = next((i for i, e in enumerate(self._alarms) if e["acked_by"] is not None), 0)
             del self._alarms[acked]
         self._alarms.append(event)
+        return event
 
     def list(self, since_id: int = 0, limit: int = 500,
              severity: str | None = None) -> list[dict[str, Any]]:
