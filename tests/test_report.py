@@ -1,6 +1,7 @@
 """RunRecording (what a played motion records) and the HTML report written from it."""
 from __future__ import annotations
 
+import asyncio
 import base64
 import hashlib
 import json
@@ -107,6 +108,34 @@ def test_report_is_self_contained_with_figures(run_dir, capsys):
     assert "src=\"http" not in html and "<script" not in html
     assert main_report([run_dir.name, "--dir", str(run_dir.parent)]) == 0
     assert capsys.readouterr().out.strip() == str(path)
+
+
+def test_a_run_opened_from_another_thread_stamps_its_events_with_the_loop_clock(tmp_path):
+    """The engine opens a run and records its start command from a worker thread: their
+    events carry the runtime's time then, not 0.0 (which a report put 7e4 s before the
+    motion)."""
+    cfg = load_config()
+    planned = plan_motion({"preset": "slight", "duration_s": 12.0}, default_taper_s=2.0)
+
+    async def go():
+        async with bench_session(cfg, sim=True) as rt:
+            await enable_and_park(rt)
+            await asyncio.sleep(3.0)
+            t_open = rt.now()
+            rec = await asyncio.to_thread(RunRecording.start, rt, planned,
+                                          directory=str(tmp_path), operator="ana")
+            await asyncio.to_thread(rec.command, "ana", "start")
+            result = await play(rt, planned, who="ana")
+            await asyncio.to_thread(rec.finish, "completed", result)
+            return t_open, rec.path
+    t_open, path = clock.run(go(), virtual=True)
+    assert t_open > 3.0
+    with RunReader(path) as run:
+        events = run.events()
+    started = next(e for e in events if e.text.startswith("recording started"))
+    command = next(e for e in events if e.kind == "command")
+    # the clock stands still while a thread works (virtual time): exactly the open's time
+    assert started.t_s == pytest.approx(t_open) and command.t_s == pytest.approx(t_open)
 
 
 def test_the_report_of_a_killed_run_says_crashed_with_its_samples(run_dir, tmp_path):

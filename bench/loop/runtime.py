@@ -160,6 +160,12 @@ class Runtime(DriveSupervision, Auxiliaries):
         #: back (``_verify``); and legs whose next reading is trusted after that check
         self._suspect: dict[int, asyncio.Task] = {}
         self._trust_next: set[int] = set()
+        #: the event loop the runtime runs on: its clock is the runtime's time, read by other
+        #: threads too (a recording opened from the engine's worker stamps its events with it)
+        try:
+            self.loop: asyncio.AbstractEventLoop | None = asyncio.get_running_loop()
+        except RuntimeError:
+            self.loop = None
         self._report_connect_alarms()
 
     # -- operator commands (take effect on the next cycle) -------------------------------

@@ -410,9 +410,14 @@ class RunRecording:
             log.warning("run %s: event not recorded: %s", self.run_id, err)
 
     def _now(self) -> float:
+        """The runtime's time: its loop's clock, also from another thread (the engine opens
+        and closes runs from its workers; a loop's ``time()`` only reads a clock)."""
         try:
             return asyncio.get_running_loop().time()
         except RuntimeError:
+            loop = getattr(self.rt, "loop", None)
+            if loop is not None and not loop.is_closed():
+                return loop.time()
             return self._last_t if math.isfinite(self._last_t) else 0.0
 
     # -- the caller's side ---------------------------------------------------------------
