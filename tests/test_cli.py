@@ -264,9 +264,56 @@ def test_sigterm_ends_a_play_as_ctrl_c_does(tmp_path: Path, sigint: str) -> None
             proc.kill()
             proc.wait()
     assert proc.returncode == 128 + signal.SIGTERM, (proc.returncode, err)
-    assert err.strip().splitlines()[-1] == "bench: interrupted by SIGTERM", err
     assert "Traceback" not in err, err
     [manifest] = runs.glob("*/manifest.json")
+    assert json.loads(manifest.read_text())["outcome"] == "stopped"
+    last = err.strip().splitlines()[-1]
+    if sigint == "default":         # a controlled stop: tapered out, parked, metrics printed
+        assert "bench play: SIGTERM: stopping, tapering out to neutral" in err, err
+        assert last.startswith("bench play: stopped by SIGTERM: tapered out to neutral, run "), err
+        assert out.startswith("state: parked"), out
+    else:                           # SIGINT ignored: no handler of the play's, stopped at once
+        assert last == "bench: interrupted by SIGTERM", err
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_tapers_a_play_out_and_a_second_one_stops_at_once(tmp_path: Path) -> None:
+    """Ctrl-C during a play (no engine): a controlled stop as the engine's, tapering out to
+    neutral, the run closed stopped with its metrics (exit 130); a second Ctrl-C during the
+    taper stops at once (speeds zero, servos off), still closed stopped."""
+    import signal
+
+    def start() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    def play(runs: Path) -> subprocess.Popen:
+        p = subprocess.Popen([*BENCH, "play", "moderate", "--sim", "--duration", "600",
+                              "--runs-dir", str(runs)], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, preexec_fn=start)
+        deadline = time.monotonic() + 120
+        while not list(runs.glob("*/samples.sqlite")) and time.monotonic() < deadline:
+            assert p.poll() is None, p.communicate()
+            time.sleep(0.2)
+        time.sleep(7.0)                 # real time: past the 5 s taper in
+        return p
+
+    once = play(tmp_path / "once")
+    once.send_signal(signal.SIGINT)
+    out, err = once.communicate(timeout=60)
+    assert once.returncode == 130, err
+    assert "tapering out to neutral (5 s; again to stop at once)" in err, err
+    assert out.startswith("state: parked") and "heave" in out, out
+    [manifest] = (tmp_path / "once").glob("*/manifest.json")
+    assert json.loads(manifest.read_text())["outcome"] == "stopped"
+
+    twice = play(tmp_path / "twice")
+    twice.send_signal(signal.SIGINT)
+    time.sleep(1.0)                     # into the taper
+    twice.send_signal(signal.SIGINT)
+    out, err = twice.communicate(timeout=60)
+    assert twice.returncode == 130 and err.strip().splitlines()[-1] == "bench: interrupted", err
+    assert "Traceback" not in err and out == "", (out, err)
+    [manifest] = (tmp_path / "twice").glob("*/manifest.json")
     assert json.loads(manifest.read_text())["outcome"] == "stopped"
 
 

@@ -40,6 +40,7 @@ import signal
 import sys
 from typing import Callable
 
+from seabench.bench import cli
 from seabench.drivers.errors import SeabenchError
 
 #: command -> (module, function taking the words after the command, help). Each command
@@ -146,10 +147,6 @@ def _enter_bench_dir(bench_dir: str) -> int:
     return 0
 
 
-#: the signal that ended the command as an interrupt (SIGTERM, SIGHUP; None: Ctrl-C)
-_ended_by: signal.Signals | None = None
-
-
 def _end_as_interrupt() -> None:
     """SIGTERM and SIGHUP (a ``kill``, a closed terminal, a service manager) end a command as
     Ctrl-C does: a play stops its legs, switches the servos off, disarms the drives' comm
@@ -157,13 +154,12 @@ def _end_as_interrupt() -> None:
     AL020. A signal the process was started ignoring (``nohup``) stays ignored; commands that
     handle them themselves (``bench engine``, ``bench serve``) install their own later."""
     def interrupt(signum: int, frame) -> None:
-        global _ended_by
-        _ended_by = signal.Signals(signum)
-        on_int = signal.getsignal(signal.SIGINT)
-        if callable(on_int):       # asyncio's (cancels the main task) or Python's default
-            on_int(signal.SIGINT, frame)
-            return
-        raise KeyboardInterrupt    # SIGINT ignored (a background job of a script)
+        cli.ended_by = signal.Signals(signum)
+        if signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None):
+            raise KeyboardInterrupt    # SIGINT ignored (a background job of a script)
+        # whatever handles Ctrl-C now does: asyncio's (cancels the main task), a loop's
+        # add_signal_handler (a play's controlled stop), Python's default (KeyboardInterrupt)
+        signal.raise_signal(signal.SIGINT)
 
     for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
         if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
@@ -180,13 +176,13 @@ def _guard(fn: Callable[[], int], *, command: str = "", verbose: bool = False) -
         _drop_stdout()
         return 1
     except KeyboardInterrupt:
-        if _ended_by is not None:
+        if cli.ended_by is not None:
             # with SIGINT ignored (a script's background job) the interrupt was raised inside
             # the main task, which asyncio would report at exit as never retrieved: the stop
             # ran (the command's cleanup did), so that report is noise
             logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-            print(f"bench: interrupted by {_ended_by.name}", file=sys.stderr)
-            return 128 + _ended_by.value
+            print(f"bench: interrupted by {cli.ended_by.name}", file=sys.stderr)
+            return 128 + cli.ended_by.value
         print("bench: interrupted", file=sys.stderr)
         return 130
     except Exception as err:  # noqa: BLE001 - the one place every error becomes a message

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import signal
 import sys
 from typing import Any
 
@@ -40,7 +41,7 @@ from seabench.bench.loop.motionspec import (MotionSpec, PlannedMotion, parse_dec
                          preflight, steady_window_problem)
 from seabench.bench.store.recording import RecordingError
 from seabench.bench.store.run_record import RunRecording, json_clean
-from seabench.bench.loop.safety import CommandRefused
+from seabench.bench.loop.safety import CommandRefused, State
 from seabench.bench.loop.session import SessionError, bench_session, enable_and_park, play, reset_at_start
 
 
@@ -202,7 +203,51 @@ def main_play(argv: list[str]) -> int:
         lock.release()
 
 
+class _CtrlCStops:
+    """While a play runs: the first Ctrl-C (or SIGTERM/SIGHUP, which the CLI hands on as one)
+    is a controlled stop, tapering out to neutral as the engine's stop does, and the run
+    closes ``stopped``; a second one stops at once (speeds zero, servos off). Not installed
+    where the loop cannot take signals, nor when SIGINT is ignored (a script's background
+    job: Ctrl-C at the terminal is not meant for it)."""
+
+    def __init__(self, rt) -> None:
+        self.rt, self.presses, self.by = rt, 0, None
+        self._main = asyncio.current_task()
+        self._loop = asyncio.get_running_loop()
+        self.installed = False
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return
+        try:
+            self._loop.add_signal_handler(signal.SIGINT, self._pressed)
+            self.installed = True
+        except (ValueError, RuntimeError, NotImplementedError):   # not the main thread
+            pass
+
+    @property
+    def stopped(self) -> bool:
+        return self.by is not None
+
+    def _pressed(self) -> None:
+        from seabench.bench.cli import interrupted_by
+        self.presses += 1
+        what = interrupted_by().name
+        if self.presses == 1 and self.rt.safety.state in (State.RUNNING, State.TAPERING_OUT):
+            self.by = what
+            self.rt.stop(f"cli: {what}")
+            print(f"bench play: {what}: stopping, tapering out to neutral "
+                  f"({self.rt.config.loop.taper_s:g} s; again to stop at once)", file=sys.stderr)
+        elif self._main is not None:
+            self._main.cancel()        # at once: the session's exit zeroes and switches off
+
+    def undo(self) -> None:
+        if self.installed:
+            self._loop.remove_signal_handler(signal.SIGINT)
+            self.installed = False
+
+
 def _play_here(args, cfg, planned, spec, stored, iterated: bool, runs_dir: str) -> int:
+    ctrl_c: list[_CtrlCStops] = []
+
     async def go() -> dict:
         async with bench_session(cfg, sim=args.sim, controller=args.controller) as rt:
             for line in await reset_at_start(rt, args.reset, who="cli"):
@@ -212,10 +257,17 @@ def _play_here(args, cfg, planned, spec, stored, iterated: bool, runs_dir: str) 
                 from seabench.bench.cli.identify import iterate_and_play
                 return await iterate_and_play(rt, planned, spec, runs_dir, passes=args.iterate,
                                               stored=stored)
-            return await play_recorded(rt, planned, runs_dir, cfg.operator)
+            ctrl_c.append(_CtrlCStops(rt))
+            try:
+                return await play_recorded(rt, planned, runs_dir, cfg.operator,
+                                           stop_asked=lambda: ctrl_c[0].stopped)
+            finally:
+                ctrl_c[0].undo()
 
     try:
         result = clock.run(go(), virtual=args.fast)
+    except asyncio.CancelledError:          # the second Ctrl-C: stopped at once
+        raise KeyboardInterrupt from None
     except (SessionError, CommandRefused) as err:
         print(f"bench play: {err}", file=sys.stderr)
         return 4
@@ -225,7 +277,13 @@ def _play_here(args, cfg, planned, spec, stored, iterated: bool, runs_dir: str) 
     except IterationRefused as err:
         print(f"bench play: {err}; nothing more was moved", file=sys.stderr)
         return 3
-    return _print_result(result, args.json)
+    status = _print_result(result, args.json)
+    if ctrl_c and ctrl_c[0].stopped and result.get("state") == "parked":
+        sig = getattr(signal, ctrl_c[0].by)
+        print(f"bench play: stopped by {ctrl_c[0].by}: tapered out to neutral, run "
+              f"{result.get('run_id')} closed stopped", file=sys.stderr)
+        return 128 + sig.value
+    return status
 
 
 def _print_result(result: dict, as_json: bool) -> int:
@@ -238,10 +296,12 @@ def _print_result(result: dict, as_json: bool) -> int:
 
 
 async def play_recorded(rt, planned: PlannedMotion, runs_dir: str, operator: str, *,
-                        reference=None, extra: dict | None = None, on_open=None) -> dict:
+                        reference=None, extra: dict | None = None, on_open=None,
+                        stop_asked=None) -> dict:
     """Open a recording in ``runs_dir`` (parked), play ``planned`` and close the recording:
     ``completed`` with the metrics, ``fault`` when the bench did not end parked or the session
-    failed, ``stopped`` when interrupted. Returns ``play``'s result with ``run_id`` (and
+    failed, ``stopped`` when interrupted or when ``stop_asked()`` says a stop was asked for
+    (it then tapered out and parked, its metrics kept). Returns ``play``'s result with ``run_id`` (and
     ``recording_error`` when the record could not be finalised). Raises NotRecorded, naming
     the directory, before anything moves when the run cannot be created.
 
@@ -266,9 +326,10 @@ async def play_recorded(rt, planned: PlannedMotion, runs_dir: str, operator: str
         await rec.finish_async("fault")
         raise
     completed = result["state"] == "parked"
+    stopped = completed and stop_asked is not None and stop_asked()
     result["run_id"] = rec.run_id
     try:
-        await rec.finish_async("completed" if completed else "fault",
+        await rec.finish_async("stopped" if stopped else "completed" if completed else "fault",
                                result if completed else None)
     except RecordingError as err:
         result["recording_error"] = f"record not finalised: {err}"
