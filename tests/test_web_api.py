@@ -20,7 +20,7 @@ from seabench.web.security import ControlLease, Credentials, LeaseHeld, NoLease,
 TOKEN = "test-operator-token"
 BOB_TOKEN = "test-operator-token-bob"
 SHORT = {"preset": "moderate", "duration_s": 3, "taper_s": 1}
-WS_URL = "ws://127.0.0.1/ws/telemetry"
+WS_URL = "ws://127.0.0.1:8000/ws/telemetry"  # the page http://127.0.0.1:8000/
 BOB = {"Authorization": f"Bearer {BOB_TOKEN}"}
 
 
@@ -117,9 +117,12 @@ def test_foreign_host_header_is_rejected(client):
     assert client.get("/api/status", headers={"Host": "localhost:8000"}).status_code == 200
 
 
-def test_websocket_rejects_foreign_origin(client):
+@pytest.mark.parametrize("origin", ["http://evil.example", "http://127.0.0.1:9999",
+                                    "http://127.0.0.1", "https://127.0.0.1:8000"])
+def test_websocket_rejects_foreign_origin(client, origin):
+    """A foreign host, or this host on another port or scheme (another local program's page)."""
     with pytest.raises(WebSocketDisconnect) as closed:
-        with client.websocket_connect(WS_URL, headers={"Origin": "http://evil.example"}) as ws:
+        with client.websocket_connect(WS_URL, headers={"Origin": origin}) as ws:
             ws.receive_text()
     assert closed.value.code == 1008 and "origin" in closed.value.reason
 

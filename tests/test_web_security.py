@@ -7,6 +7,8 @@ from __future__ import annotations
 import os
 import queue
 import re
+import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -14,16 +16,24 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from urllib.parse import urlsplit
 
+import anyio.to_thread
+import httpx
 import pytest
+import websockets.exceptions
+import websockets.sync.client
 from fastapi.testclient import TestClient
 
-from seabench.bench.config import OperatorConfig, SecurityConfig, load_config
+from helpers.served import serve_fixture, start_serve, stop_serve, token_file
+from seabench.bench.config import LimitsConfig, OperatorConfig, SecurityConfig, load_config
+from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES, read_runtime_file
 from seabench.bench.engine.service import BenchService
 from helpers.webbench import disabled_and_free  # noqa: F401 - autouse: the bench back to Disabled
 from seabench.drivers.errors import ConfigError
 from seabench.web.app import create_app
-from seabench.web.security import Credentials, configured_operators, token_sha256
+from seabench.web.security import (ANONYMOUS_BODY_BYTES, Credentials, body_limit_bytes,
+                                   configured_operators, token_sha256)
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKENS = {"alice": "alice-secret-token-1", "bob": "bob-secret-token-2", "vera": "vera-viewer-3"}
@@ -256,9 +266,16 @@ def test_foreign_origin_is_refused_on_every_state_changing_route(client):
     assert client.post("/api/control/acquire", headers=auth("alice", **evil)).status_code == 403
     assert client.get("/api/control").json()["holder"] is None
     assert client.app.state.service.rt.safety.state.value == "disabled"
-    assert client.post("/api/estop", headers={"Origin": "http://127.0.0.1:8000"}).status_code == 200
+    # the TestClient's server is http://127.0.0.1 (port 80): the same host on another port
+    # or scheme is another origin (a page served by any local program)
+    for other in ("http://127.0.0.1:8000", "https://127.0.0.1", "http://localhost:81"):
+        r = client.post("/api/estop", headers={"Origin": other})
+        assert r.status_code == 403 and other in r.json()["detail"], other
+        assert "http port 80" in r.json()["detail"]
+    assert client.post("/api/estop", headers={"Origin": "http://127.0.0.1"}).status_code == 200
+    assert client.post("/api/estop", headers={"Origin": "http://localhost:80"}).status_code == 200
     refused = [e for e in _events_since(client, first) if e["kind"] == "refused"]
-    assert len(refused) == 2 and all("evil.example" in e["text"] for e in refused)
+    assert len(refused) == 5 and all("evil.example" in e["text"] for e in refused[:2])
 
 
 # -- the audit ----------------------------------------------------------------------------------
@@ -406,3 +423,264 @@ def test_token_on_the_command_line_warns():
     out, _ = p.communicate(timeout=60)
     assert re.search(r"WARNING: a token on the command line is visible .*/proc/PID/cmdline", out)
     assert p.returncode == 2 and "not both" in out
+
+
+# -- the e-stop does not wait for the shared thread pool (F2) ---------------------------------
+def test_estop_answers_while_the_shared_thread_pool_is_full(client):
+    """Every token of AnyIO's default thread limiter (the pool sync routes and dependencies
+    wait in) is held, provably: a sync read then waits, and the e-stop still answers."""
+    portal = client.portal
+    limiter = portal.call(anyio.to_thread.current_default_thread_limiter)
+    release = threading.Event()
+    holders = [portal.start_task_soon(anyio.to_thread.run_sync, release.wait)
+               for _ in range(int(limiter.total_tokens))]
+    answers: dict[str, object] = {}
+
+    def ask(name: str, fn) -> None:
+        answers[name] = fn()
+    read = threading.Thread(target=ask, args=("read", lambda: client.get("/api/control")))
+    stop = threading.Thread(target=ask, args=("estop", lambda: client.post("/api/estop")))
+    try:
+        deadline = time.monotonic() + 30
+        while portal.call(lambda: limiter.borrowed_tokens) < limiter.total_tokens:
+            assert time.monotonic() < deadline, "the pool did not fill"
+            time.sleep(0.01)
+        read.start()
+        stop.start()
+        stop.join(60)
+        estop_done, read_waiting = not stop.is_alive(), read.is_alive()
+        full = portal.call(lambda: limiter.borrowed_tokens) == limiter.total_tokens
+    finally:
+        release.set()
+        for h in holders:
+            h.result(30)
+        for t in (read, stop):
+            if t.ident is not None:
+                t.join(60)
+    assert estop_done and full and read_waiting, (estop_done, full, read_waiting)
+    assert answers["estop"].status_code == 200 and answers["estop"].json()["state"] == "fault"
+    assert answers["read"].status_code == 200  # the read got its thread once the pool freed
+
+
+def _a_run(c: TestClient) -> str:
+    runs = c.get("/api/runs").json()
+    if runs:
+        return runs[0]["run_id"]
+    lease = _acquire(c, "alice")
+    assert c.post("/api/enable", headers=auth("alice", lease)).status_code == 200
+    _wait_state(c, {"parked"})
+    r = c.post("/api/start", json=SHORT, headers=auth("alice", lease))
+    assert r.status_code == 200, r.text
+    _wait_state(c, {"running", "tapering_out"})
+    _wait_state(c, {"parked"})
+    c.app.state.service.flush_records()
+    return r.json()["detail"]["run_id"]
+
+
+def test_csv_exports_at_once_are_bounded_with_a_503_naming_the_bound(client):
+    run_id = _a_run(client)
+    slots = client.app.state.exports  # as if MAX_EXPORTS long exports were converting
+    taken = 0
+    while slots.acquire(blocking=False):
+        taken += 1
+    try:
+        r = client.get(f"/api/runs/{run_id}/csv")
+        assert r.status_code == 503 and r.headers["retry-after"]
+        assert r.json()["detail"] == (f"busy: {taken} CSV exports running (at most {taken} at "
+                                      "once); try again shortly")
+    finally:
+        for _ in range(taken):
+            slots.release()
+    r = client.get(f"/api/runs/{run_id}/csv")
+    assert r.status_code == 200 and r.text.startswith("seq,t_s")
+    assert client.get(f"/api/runs/{run_id}/csv").status_code == 200  # every slot given back
+
+
+# -- request bodies are capped before they are read (F4, F5) ----------------------------------
+LIMIT = body_limit_bytes(LimitsConfig())
+
+
+def test_the_body_limit_is_the_profile_limit_capped_by_the_engine_message():
+    limits = LimitsConfig()
+    assert LIMIT == min(limits.max_profile_bytes + limits.max_profile_rows + 64 * 1024,
+                        MAX_MESSAGE_BYTES) == MAX_MESSAGE_BYTES
+    small = LimitsConfig(max_profile_bytes=1_000_000, max_profile_rows=10_000)
+    assert body_limit_bytes(small) == 1_000_000 + 10_000 + 64 * 1024
+
+
+def test_a_body_without_an_operator_token_is_capped_small(client):
+    body = b'{"profile_csv": "' + b"a" * 100_000 + b'"}'
+    for headers in ({}, auth("vera"), {"Authorization": "Bearer nope"}):
+        r = client.post("/api/preflight", content=body,
+                        headers={**headers, "Content-Type": "application/json"})
+        assert r.status_code == 413, r.text
+        assert r.json()["limit_bytes"] == ANONYMOUS_BODY_BYTES
+        detail = r.json()["detail"]
+        assert f"{len(body)} bytes exceeds the limit without an operator's token" in detail
+        assert f"{ANONYMOUS_BODY_BYTES} bytes" in detail
+    # the e-stop takes no body: a tokenless client needs none
+    assert client.post("/api/estop").status_code == 200
+
+
+def test_an_operators_body_over_the_limit_is_413_and_a_streamed_one_is_cut_off(client):
+    first = _last_id(client)
+    over = b'{"profile_csv": "' + b"a" * LIMIT + b'"}'
+    r = client.post("/api/preflight", content=over,
+                    headers=auth("alice", **{"Content-Type": "application/json"}))
+    assert r.status_code == 413 and r.json()["limit_bytes"] == LIMIT
+    assert f"{len(over)} bytes exceeds the request body limit: {LIMIT} bytes" in r.json()["detail"]
+
+    def chunks():  # no Content-Length: counted as it arrives (TestClient reads it all first:
+        for _ in range(12):  # that nothing more is read is shown over a socket, below)
+            yield b"a" * (1024 * 1024)
+    r = client.post("/api/preflight", content=chunks(),
+                    headers=auth("alice", **{"Content-Type": "application/json"}))
+    assert r.status_code == 413, r.text
+    assert f"exceeds the request body limit: {LIMIT} bytes (stopped reading" in r.json()["detail"]
+    refused = [e for e in _events_since(client, first) if e["kind"] == "refused"]
+    assert [e["who"] for e in refused] == ["anonymous", "anonymous"]  # no token was looked at
+    assert all("POST /api/preflight refused (413)" in e["text"] for e in refused)
+
+
+def test_a_motion_that_outgrows_the_engine_message_is_413_naming_that_limit(client):
+    """4 MB of "é" is 12 MB as the engine's JSON (``\\u00e9``): over MAX_MESSAGE_BYTES,
+    which broke the engine connection (an opaque 500); now refused before it is sent."""
+    csv = "t_s,surge_mm,sway_mm,heave_mm,roll_deg,pitch_deg,yaw_deg\n" + "é" * 2_000_000
+    for route in ("/api/preflight", "/api/start"):
+        r = client.post(route, json={"profile_csv": csv}, headers=auth("alice", "x"))
+        if route == "/api/start":  # the lease comes first
+            lease = _acquire(client, "alice")
+            r = client.post(route, json={"profile_csv": csv}, headers=auth("alice", lease))
+        assert r.status_code == 413, (route, r.text)
+        assert f"over the engine's message limit of {MAX_MESSAGE_BYTES} bytes" in r.json()["detail"]
+    assert client.app.state.service.rt.safety.state.value == "disabled"
+
+
+# -- error replies hold no server paths and no body (F8) --------------------------------------
+ABS = re.compile(r"(?<![\w.:/])/(tmp|home|work|run|var|usr|etc)/")
+
+
+def test_error_replies_name_folders_not_server_paths(client, runs_dir):
+    r = client.get("/api/runs/no-such-run")  # "no run matching ... in RUNS_DIR"
+    assert r.status_code == 404
+    assert str(runs_dir) not in r.text and not ABS.search(r.text), r.text
+    assert f"in {Path(runs_dir).name}/" in r.json()["detail"]
+    r = client.post("/api/preflight", json={"profile": "nothere"}, headers=auth("alice"))
+    assert r.status_code == 422 and "nothere" in r.json()["detail"], r.text
+    assert str(ROOT) not in r.text and not ABS.search(r.text), r.text
+    # the app's own routes are not taken for paths
+    r = client.post("/api/enable", headers=auth("alice"))
+    assert "(POST /api/control/acquire)" in r.json()["detail"]
+
+
+def test_a_validation_error_never_echoes_the_body(client):
+    secret = "pasted-secret-" + os.urandom(6).hex()
+    for body in ({"preset": "moderate", "taper_s": secret}, {"bogus": secret},
+                 {"regular": {"heave_mm": secret}}):
+        r = client.post("/api/preflight", json=body, headers=auth("alice"))
+        assert r.status_code == 422 and secret not in r.text, r.text
+        for issue in r.json()["detail"]:
+            assert set(issue) <= {"type", "loc", "msg"} and issue["msg"]
+
+
+# -- the dashboard on uvicorn, over its engine (F4, F5, F9) -----------------------------------
+SERVED_TOKEN = "served-security-token"
+served = serve_fixture(SERVED_TOKEN)
+
+
+def _raw(url: str, head: bytes, body: bytes = b"", more=None, timeout_s: float = 30) -> bytes:
+    """One HTTP/1.1 exchange on a socket, so a test can lie about Content-Length or
+    stream a chunked body; ``more()`` yields chunks until the reply comes."""
+    host, port = urlsplit(url).hostname, urlsplit(url).port
+    with socket.create_connection((host, port), timeout=timeout_s) as sock:
+        sock.sendall(head + body)
+        sock.setblocking(False)
+        reply = b""
+        deadline = time.monotonic() + timeout_s
+        for chunk in (more() if more else iter(())):
+            try:
+                reply += sock.recv(65536)
+            except BlockingIOError:
+                pass
+            if reply or time.monotonic() > deadline:
+                break
+            try:
+                sock.sendall(chunk)
+            except (BlockingIOError, BrokenPipeError, ConnectionResetError):
+                break
+        sock.setblocking(True)
+        while b"\r\n\r\n" not in reply or not reply.endswith(b"}"):
+            data = sock.recv(65536)
+            if not data:
+                break
+            reply += data
+    return reply
+
+
+def test_served_a_huge_content_length_is_refused_at_once_unread(served):
+    head = (b"POST /api/preflight HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            b"Content-Type: application/json\r\nContent-Length: 300000000\r\n\r\n")
+    reply = _raw(served, head, b'{"profile_csv": "aaaa')
+    assert reply.startswith(b"HTTP/1.1 413 "), reply[:300]
+    assert f"300000000 bytes exceeds the limit without an operator's token".encode() in reply
+    token = f"Authorization: Bearer {SERVED_TOKEN}\r\n".encode()
+    reply = _raw(served, head.replace(b"Host:", token + b"Host:"), b'{"profile_csv": "aaaa')
+    assert reply.startswith(b"HTTP/1.1 413 ") and f"{LIMIT} bytes".encode() in reply, reply
+
+
+def test_served_a_chunked_body_is_cut_off_once_over_the_limit(served):
+    head = (b"POST /api/preflight HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            b"Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n")
+    sent = []
+
+    def chunks():
+        while len(sent) < 4096:  # 256 MiB if nothing stopped it
+            sent.append(1)
+            yield b"10000\r\n" + b"a" * 0x10000 + b"\r\n"
+    reply = _raw(served, head, more=chunks)
+    assert reply.startswith(b"HTTP/1.1 413 ") and b"stopped reading" in reply, reply[:300]
+    assert len(sent) < 4096
+
+
+def test_served_non_ascii_profile_is_413_not_an_opaque_500(served):
+    csv = "t_s,surge_mm,sway_mm,heave_mm,roll_deg,pitch_deg,yaw_deg\n" + "é" * 2_000_000
+    r = httpx.post(served + "api/preflight", json={"profile_csv": csv}, timeout=60,
+                   headers={"Authorization": f"Bearer {SERVED_TOKEN}"})
+    assert r.status_code == 413 and str(MAX_MESSAGE_BYTES) in r.json()["detail"], r.text
+    r = httpx.post(served + "api/preflight", json={"preset": "moderate"}, timeout=60,
+                   headers={"Authorization": f"Bearer {SERVED_TOKEN}"})
+    assert r.status_code == 200 and r.json()["accepted"]  # the engine connection is fine
+
+
+def test_served_origin_must_match_the_served_port(served):
+    port = urlsplit(served).port
+    for origin, want in ((f"http://127.0.0.1:{port}", 200), (f"http://localhost:{port}", 200),
+                         (f"http://127.0.0.1:{port + 1}", 403), ("http://localhost", 403),
+                         (f"https://127.0.0.1:{port}", 403)):
+        r = httpx.post(served + "api/estop", headers={"Origin": origin}, timeout=30)
+        assert r.status_code == want, (origin, r.text)
+    ws = served.replace("http://", "ws://") + "ws/telemetry"
+    with pytest.raises(websockets.exceptions.InvalidStatus):
+        with websockets.sync.client.connect(ws, origin=f"http://127.0.0.1:{port + 1}",
+                                            open_timeout=30):
+            pass
+    with websockets.sync.client.connect(ws, origin=f"http://127.0.0.1:{port}",
+                                        open_timeout=30) as conn:
+        assert "state" in conn.recv(timeout=30)
+
+
+def test_served_a_lost_engine_is_a_503_naming_it_without_paths(tmp_path):
+    proc, url = start_serve(tmp_path, token_file(tmp_path, SERVED_TOKEN))
+    try:
+        info = read_runtime_file(tmp_path)
+        assert info is not None
+        os.kill(info.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while (r := httpx.get(url + "api/status", timeout=30)).status_code == 200:
+            assert time.monotonic() < deadline, "the status still answers"
+            time.sleep(0.2)
+        assert r.status_code == 503, r.text
+        assert r.json()["detail"].startswith("the bench engine failed: "), r.text
+        assert not ABS.search(r.text) and str(tmp_path) not in r.text, r.text
+    finally:
+        stop_serve(proc)

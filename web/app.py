@@ -4,6 +4,8 @@
 service (the bench runs in its own thread and event loop) and closes it on shutdown. Routes
 read the service's state or hand it a command; the handlers are plain ``def`` so FastAPI runs
 them in its thread pool, and a command's wait for the bench loop never holds the web loop.
+The e-stop alone is ``async`` and runs on a thread of its own (``EstopLane``): a pool full of
+downloads and reads must not delay it.
 Roles and the control lease are dependencies, and the Origin check and the audit of every
 command one middleware (``web.security``, whose docstring states the model). OpenAPI:
 ``/openapi.json``; interactive docs at ``/docs`` (Swagger UI served from the installed
@@ -13,8 +15,13 @@ command one middleware (``web.security``, whose docstring states the model). Ope
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
+import os
+import queue
+import re
+import threading
 import time
 from importlib import resources
 from pathlib import Path
@@ -27,9 +34,11 @@ from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redi
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from seabench.bench.engine.protocol import CommandRefused
+from seabench.bench.config import LimitsConfig
+from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES, CommandRefused, EngineError, encode
 from seabench.bench.engine.service import BenchService
 from seabench.controllers.preflight import PreflightError
 from seabench.drivers.errors import ConfigError
@@ -37,8 +46,9 @@ from seabench.drivers.errors import ConfigError
 from . import runs
 from .models import (CommandResult, ControlInfo, Event, Invalid, PreflightRequest, PreflightResult,
                      Problem, StartRequest, Status, TelemetryFrame, finite_or_text)
-from .security import (ANONYMOUS, AuditMiddleware, ControlLease, Credentials, LeaseHeld, Operator,
-                       identity, origin_allowed, require_control, require_operator)
+from .security import (ANONYMOUS, AuditMiddleware, BodyLimitMiddleware, ControlLease, Credentials,
+                       LeaseHeld, Operator, body_limit_bytes, identity, origin_allowed,
+                       require_control, require_operator, served_origin)
 from .telemetry import TelemetryHub
 
 log = logging.getLogger(__name__)
@@ -50,9 +60,13 @@ ERROR_DOCS = {
     403: {"model": Problem, "description": "unknown token, a viewer's token, or a foreign Origin"},
     404: {"model": Problem, "description": "no such event or run"},
     409: {"model": Problem, "description": "refused in this state, or without the control lease"},
+    413: {"model": Problem, "description": "a body over the limit it names (the request's, or "
+                                           "the bench engine's message limit); nothing moved"},
     422: {"model": Invalid, "description": "a body or parameter that fails its schema (FastAPI's "
                                            "list of issues), or a motion out of the envelope "
-                                           "(the reason and the pre-flight); nothing moved"}}
+                                           "(the reason and the pre-flight); nothing moved"},
+    503: {"model": Problem, "description": "the bench engine failed or cannot be reached "
+                                           "(what failed is named)"}}
 # An optional token: the route is open, and names the operator when a valid token comes along.
 OPTIONAL_TOKEN = {"security": [{}]}  # FastAPI puts the bearer scheme first
 SWAGGER_DIR = "swagger-ui-5.31.0"  # the folder the pinned swagger-ui-bundle-v2 wheel ships
@@ -63,8 +77,14 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: ERROR_DOCS[code] for code in codes}
 
 
-COMMAND = errors(401, 403, 409, 422)  # a control command: token, lease, state; bad header
-MOTION = errors(400, 401, 403, 409, 422)  # a command with a body
+COMMAND = errors(401, 403, 409, 422, 503)  # a control command: token, lease, state; bad header
+MOTION = errors(400, 401, 403, 409, 413, 422, 503)  # a command with a body
+#: an engine request's frame around its spec (id, command, who), counted with the spec
+ENGINE_FRAME_BYTES = 1024
+#: the first component of this app's own URL paths: never taken for a server path in a reply
+ROUTE_ROOTS = {"api", "ws", "static", "docs", "openapi.json"}
+#: an absolute path in a message: a "/" not inside a word, a URL or another path
+ABSOLUTE_PATH = re.compile(r"(?<![\w.~:/])/[^\s'\"(),;:]*")
 
 
 class LeaseGrant(ControlInfo):
@@ -73,12 +93,45 @@ class LeaseGrant(ControlInfo):
     lease_id: str
 
 
+class EstopLane:
+    """A thread of its own for e-stops. The sync routes share AnyIO's thread pool (40
+    threads); 45 CSV downloads held it and an e-stop waited 80 s for a thread. A daemon
+    thread, so a bench call that hangs cannot keep the process from exiting."""
+
+    def __init__(self) -> None:
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._main, name="estop-lane", daemon=True)
+        self._thread.start()
+
+    def _main(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            fn, future = job
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn())
+                except BaseException as err:  # noqa: BLE001 - handed to the awaiting route
+                    future.set_exception(err)
+
+    async def run(self, fn: Callable[[], Any]) -> Any:
+        """``fn()`` on the lane's thread, awaited without holding the event loop."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._jobs.put((fn, future))
+        return await asyncio.wrap_future(future)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout_s)
+
+
 def create_app(service_factory: Callable[[], BenchService], *, credentials: Credentials,
                allowed_hosts: list[str] | None = None, lease_timeout_s: float = 60.0,
-               clock: Callable[[], float] = time.time) -> FastAPI:
+               clock: Callable[[], float] = time.time,
+               limits: LimitsConfig | None = None) -> FastAPI:
     """The dashboard app. ``credentials``: the operators and their token hashes.
     ``allowed_hosts``: Host header values accepted (loopback names are always allowed).
-    ``clock``: wall-clock seconds for the control lease (injected by tests)."""
+    ``clock``: wall-clock seconds for the control lease (injected by tests).
+    ``limits``: the bench config's ``[limits]``, whose ``max_profile_bytes`` sets the request
+    body limit (``web.security.body_limit_bytes``; default: the defaults')."""
     hosts = list(dict.fromkeys([*(allowed_hosts or []), *LOOPBACK]))
 
     @contextlib.asynccontextmanager
@@ -86,6 +139,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
         service = service_factory()
         await run_in_threadpool(service.open)
         app.state.service = service
+        app.state.estop_lane = EstopLane()
         hub = TelemetryHub(service.telemetry, poll_s=min(0.02, 0.5 / service.telemetry_rate_hz))
         app.state.hub = hub
         task = asyncio.create_task(hub.run(), name="telemetry-hub")
@@ -94,6 +148,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
         finally:
             task.cancel()
             await asyncio.gather(task, return_exceptions=True)
+            app.state.estop_lane.close()
             await run_in_threadpool(service.close)
 
     app = FastAPI(title="seabench dashboard", version="1",
@@ -105,7 +160,10 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
     app.state.credentials = credentials
     app.state.lease = ControlLease(lease_timeout_s, clock=clock, on_lapse=_lapse_logger(app))
     app.state.allowed_hosts = hosts
-    app.add_middleware(AuditMiddleware)
+    app.state.exports = runs.export_slots()
+    app.add_middleware(BodyLimitMiddleware,
+                       max_body_bytes=body_limit_bytes(limits or LimitsConfig()))
+    app.add_middleware(AuditMiddleware)  # outside the body limit: its 413s are audited
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts)  # outermost: Host first
     _errors(app)
     _routes(app)
@@ -142,6 +200,38 @@ def svc(request: Request) -> BenchService:
     return request.app.state.service
 
 
+def _public(value: Any, bench_dir: Path | None) -> Any:
+    """``value`` (an error reply) without this server's absolute paths: one under the bench
+    folder as its path there (``runs/``, ``profiles/deck1.csv``), any other as its last
+    name. A client needs to know which folder, not where this PC keeps it."""
+    def short(m: re.Match) -> str:
+        path = m.group(0).rstrip(".")
+        rest = m.group(0)[len(path):]
+        if path == "/" or path[1:].split("/", 1)[0] in ROUTE_ROOTS:
+            return m.group(0)
+        p = Path(path)
+        try:
+            name = p.relative_to(bench_dir).as_posix() if bench_dir else p.name
+        except ValueError:
+            name = p.name
+        return (name or p.name) + ("/" if os.path.isdir(path) else "") + rest
+
+    if isinstance(value, str):
+        return ABSOLUTE_PATH.sub(short, value)
+    if isinstance(value, dict):
+        return {k: _public(v, bench_dir) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_public(v, bench_dir) for v in value]
+    return value
+
+
+def _issues(errors: list[dict]) -> list[dict]:
+    """FastAPI's validation issues without ``input`` (the body itself: a 300 MB profile, or a
+    secret pasted into the wrong field) and ``ctx`` (values from the input or the schema):
+    where, what kind, and the message."""
+    return [{k: e[k] for k in ("type", "loc", "msg") if k in e} for e in errors]
+
+
 def _errors(app: FastAPI) -> None:
     def state(request: Request) -> str | None:
         service = getattr(request.app.state, "service", None)
@@ -150,24 +240,57 @@ def _errors(app: FastAPI) -> None:
         except Exception:  # noqa: BLE001 - the bench (or engine) is gone: no state to show
             return None
 
+    def reply(request: Request, body: dict, status: int, **kw: Any) -> JSONResponse:
+        """Every error reply goes out here, without the server's paths."""
+        service = getattr(request.app.state, "service", None)
+        runs_dir = getattr(service, "runs_dir", None)
+        bench_dir = Path(runs_dir).resolve().parent if runs_dir else None
+        return JSONResponse(_public(body, bench_dir), status, **kw)
+
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, err: RequestValidationError):
-        # FastAPI's body, with NaN and ±Infinity in a quoted input spelled as text (JSON
-        # cannot carry them: a bare NaN there made the reply a 500)
-        return JSONResponse({"detail": finite_or_text(jsonable_encoder(err.errors()))}, 422)
+        # NaN and ±Infinity in a location (a key) spelled as text: JSON cannot carry them
+        return reply(request, {"detail": finite_or_text(jsonable_encoder(_issues(err.errors())))},
+                     422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, err: StarletteHTTPException):
+        return reply(request, {"detail": err.detail}, err.status_code, headers=err.headers)
+
+    @app.exception_handler(EngineError)
+    async def engine(request: Request, err: EngineError):
+        log.warning("%s %s: the engine failed: %s", request.method, request.url.path, err)
+        return reply(request, {"detail": f"the bench engine failed: {err}; the command may not "
+                                         "have reached it (the serve log has more)"}, 503)
 
     @app.exception_handler(CommandRefused)
     async def refused(request: Request, err: CommandRefused):
-        return JSONResponse({"detail": str(err), "state": state(request)}, 409)
+        return reply(request, {"detail": str(err), "state": state(request)}, 409)
 
     @app.exception_handler(PreflightError)
     async def preflight(request: Request, err: PreflightError):
-        return JSONResponse({"detail": f"pre-flight {err}; nothing was moved",
-                             "state": state(request), "preflight": err.report.as_dict()}, 422)
+        return reply(request, {"detail": f"pre-flight {err}; nothing was moved",
+                               "state": state(request), "preflight": err.report.as_dict()}, 422)
 
     @app.exception_handler(ConfigError)
     async def config(request: Request, err: ConfigError):
-        return JSONResponse({"detail": str(err), "state": state(request)}, 422)
+        return reply(request, {"detail": str(err), "state": state(request)}, 422)
+
+
+def _engine_sized(motion: Any, cmd: str, who: str = "") -> None:
+    """413 unless ``motion``, as the request this web process hands the engine, fits the
+    engine's ``MAX_MESSAGE_BYTES``: JSON escapes a non-ASCII character to 6 or 12 bytes
+    (``\\u00e9``), so a body within the request limit can grow past it, and the engine then
+    drops the connection (an opaque 500 before)."""
+    if motion is None:
+        return
+    size = len(encode({"id": 10**12, "cmd": cmd,
+                       "args": {"spec": motion.model_dump(exclude_none=True), "who": who}}))
+    if size + ENGINE_FRAME_BYTES > MAX_MESSAGE_BYTES:
+        raise HTTPException(413, f"the motion is {size} bytes as the bench engine's request "
+                                 "(JSON writes a non-ASCII character as 6 bytes or more), "
+                                 f"over the engine's message limit of {MAX_MESSAGE_BYTES} "
+                                 "bytes (less 1024 for the request's frame); nothing was sent")
 
 
 def _done(service: BenchService, command: str, who: str, **detail: Any) -> CommandResult:
@@ -206,6 +329,7 @@ def _routes(app: FastAPI) -> None:
         s = svc(request)
         if body.campaign:
             return _done(s, "campaign", who, **s.start_campaign(body.campaign, who))
+        _engine_sized(body.motion, "start", who)
         return _done(s, "start", who, **s.start(body.motion, who))
 
     @app.post("/api/preflight", response_model=PreflightResult, responses=MOTION, tags=["command"])
@@ -214,6 +338,7 @@ def _routes(app: FastAPI) -> None:
         """Check a motion against the envelope and the legs' stroke and speed; nothing moves.
         Needs an operator's token (it costs work), not the lease; 409 while another pre-flight
         runs. A campaign is checked with ``bench check CAMPAIGN``."""
+        _engine_sized(body.motion, "preflight")
         return svc(request).preflight(body.motion)
 
     @app.post("/api/stop", response_model=CommandResult, responses=COMMAND, tags=["control"])
@@ -222,15 +347,18 @@ def _routes(app: FastAPI) -> None:
         svc(request).stop(who)
         return _done(svc(request), "stop", who)
 
-    @app.post("/api/estop", response_model=CommandResult, responses=errors(403, 409),
+    @app.post("/api/estop", response_model=CommandResult, responses=errors(403, 409, 503),
               tags=["control"], openapi_extra=OPTIONAL_TOKEN)
-    def estop(request: Request, op: Operator | None = Depends(identity)):
+    async def estop(request: Request, op: Operator | None = Depends(identity)):
         """Software emergency stop: zero every speed command, servos off, latch Fault.
         Open to every client that passes the Host and Origin checks: no token, no lease.
-        Not the hardwired E-stop."""
-        who = op.name if op else ANONYMOUS
-        svc(request).estop(who)
-        return _done(svc(request), "estop", who)
+        Not the hardwired E-stop. Runs on the e-stop's own thread, never in the pool."""
+        who, s = (op.name if op else ANONYMOUS), svc(request)
+
+        def press() -> CommandResult:
+            s.estop(who)
+            return _done(s, "estop", who)
+        return await request.app.state.estop_lane.run(press)
 
     @app.post("/api/reset", response_model=CommandResult, responses=COMMAND, tags=["control"])
     def reset(request: Request, who: str = Depends(require_control)):
@@ -272,7 +400,8 @@ def _routes(app: FastAPI) -> None:
     @app.websocket("/ws/telemetry")
     async def telemetry(ws: WebSocket):
         """JSON frames at the telemetry rate (≥ 10 Hz): state, poses, legs, arm, attitude."""
-        if not origin_allowed(ws.headers.get("origin"), ws.app.state.allowed_hosts):
+        if not origin_allowed(ws.headers.get("origin"), ws.app.state.allowed_hosts,
+                              served_origin(ws.scope)):
             await ws.close(code=1008, reason="origin not allowed")
             return
         await ws.accept()

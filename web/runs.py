@@ -5,6 +5,7 @@ import dataclasses
 import json
 import re
 import tempfile
+import threading
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
@@ -21,9 +22,19 @@ from .models import Invalid, Problem, RunRow
 router = APIRouter(tags=["runs"])
 MISSING = {404: {"model": Problem, "description": "no such run (or it has no report yet)"},
            422: {"model": Invalid, "description": "a parameter that fails its schema"}}
-CSV = {**MISSING, 200: {"description": "the samples as CSV", "content": {"text/csv": {}}}}
+CSV = {**MISSING, 200: {"description": "the samples as CSV", "content": {"text/csv": {}}},
+       503: {"model": Problem, "description": "busy: as many CSV exports as allowed at once "
+                                              "are running (try again shortly)"}}
 HTML = {**MISSING, 200: {"description": "the HTML report", "content": {"text/html": {}}}}
 RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$")
+#: CSV exports converting at once: each holds a pool thread for seconds (an 18 MB file for a
+#: 30-minute run); unbounded, 45 of them took the whole pool and the e-stop waited 80 s
+MAX_EXPORTS = 4
+
+
+def export_slots() -> threading.BoundedSemaphore:
+    """The app's CSV export slots (``app.state.exports``, made by ``create_app``)."""
+    return threading.BoundedSemaphore(MAX_EXPORTS)
 
 
 def _runs_dir(request: Request) -> Path:
@@ -80,19 +91,31 @@ def get_run(run_id: str, request: Request):
 
 @router.get("/api/runs/{run_id}/csv", response_class=FileResponse, responses=CSV)
 def run_csv(run_id: str, request: Request):
-    """The run's samples as CSV (``seq,t_s,<channels>``, as ``bench runs export``)."""
+    """The run's samples as CSV (``seq,t_s,<channels>``, as ``bench runs export``); 503
+    while ``MAX_EXPORTS`` exports are converting. The slot is held while the file is written,
+    not while it is sent: a client that never reads the reply cannot keep one."""
     run_dir = _run_dir(request, run_id)
+    slots = request.app.state.exports
+    if not slots.acquire(blocking=False):
+        raise HTTPException(503, f"busy: {MAX_EXPORTS} CSV exports running (at most "
+                                 f"{MAX_EXPORTS} at once); try again shortly",
+                            headers={"Retry-After": "5"})
     tmp = Path(tempfile.mkdtemp(prefix="seabench-csv-"))
     out = tmp / f"{run_dir.name}.csv"
-    try:
-        with RunReader(run_dir) as run:
-            export_csv(run, out)
-    except RecordingError as err:
-        raise HTTPException(404, str(err)) from None
 
     def cleanup() -> None:
         out.unlink(missing_ok=True)
         tmp.rmdir()
+    try:
+        with RunReader(run_dir) as run:
+            export_csv(run, out)
+    except BaseException as err:
+        cleanup()
+        if isinstance(err, RecordingError):
+            raise HTTPException(404, str(err)) from None
+        raise
+    finally:
+        slots.release()
     return FileResponse(out, media_type="text/csv", filename=out.name,
                         background=BackgroundTask(cleanup))
 

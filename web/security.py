@@ -36,8 +36,15 @@ The e-stop
 
 Cross-site requests
     A state-changing request (any method but GET/HEAD/OPTIONS, the e-stop included) that carries
-    an ``Origin`` header must come from an allowed host, like the telemetry WebSocket: else 403
-    naming the origin. Clients that send no Origin (curl, scripts) are not browsers and pass.
+    an ``Origin`` header must come from an allowed host with the scheme and port this server
+    serves, like the telemetry WebSocket: else 403 naming the origin (a page on another local
+    port is another origin). Clients that send no Origin (curl, scripts) are not browsers and
+    pass.
+
+Request bodies
+    ``BodyLimitMiddleware`` caps a body before anything reads it: an operator's at
+    ``body_limit_bytes`` (a ``[limits] max_profile_bytes`` profile as JSON, never more than
+    one engine message), anybody else's at ``ANONYMOUS_BODY_BYTES``; 413 names the limit.
 
 Audit
     ``AuditMiddleware`` logs every command, accepted or refused, with who (operator name or
@@ -66,7 +73,8 @@ from fastapi import Depends, Header, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
 
-from seabench.bench.config import OperatorConfig, SecurityConfig
+from seabench.bench.config import LimitsConfig, OperatorConfig, SecurityConfig
+from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES
 from seabench.drivers.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -295,9 +303,11 @@ def _utc(unix_s: float) -> str:
 WHO_KEY = "seabench.who"  # request.state key the audit reads (a name, never a token)
 
 
-def identity(request: Request,
-             creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> Operator | None:
-    """The operator this request's token belongs to, or None (no token or an unknown one)."""
+async def identity(request: Request, creds: HTTPAuthorizationCredentials | None = Depends(bearer)
+                   ) -> Operator | None:
+    """The operator this request's token belongs to, or None (no token or an unknown one).
+    ``async`` (a hash and a compare: no I/O) so that FastAPI runs it on the event loop, not
+    in the shared thread pool: the e-stop depends on it and must not wait for a free thread."""
     op = None if creds is None else request.app.state.credentials.identify(creds.credentials)
     if op is not None:
         request.scope.setdefault("state", {})[WHO_KEY] = op.name
@@ -331,12 +341,119 @@ def require_control(request: Request, op: Operator = Depends(require_operator),
     return op.name
 
 
-def origin_allowed(origin: str | None, allowed_hosts: list[str]) -> bool:
-    """An Origin header: absent (not a browser) or one of the allowed hosts."""
+DEFAULT_PORTS = {"http": 80, "https": 443, "ws": 80, "wss": 443}
+
+
+def served_origin(scope) -> tuple[str, int | None]:
+    """(scheme, port) this request came in on: ``ws``/``wss`` as ``http``/``https`` (a
+    browser's Origin names the page's scheme), the port of the socket that accepted it."""
+    scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"),
+                                                scope.get("scheme", "http"))
+    server = scope.get("server")
+    return scheme, (server[1] if server and server[1] is not None else DEFAULT_PORTS.get(scheme))
+
+
+def origin_allowed(origin: str | None, allowed_hosts: list[str],
+                   served: tuple[str, int | None]) -> bool:
+    """An Origin header: absent (not a browser), or one of the allowed hosts with the scheme
+    and port this server serves (``served``, from ``served_origin``); an Origin without a
+    port has its scheme's default (80, 443). A page from another port of the same host is
+    another origin: it must not press the e-stop or read telemetry. ``"*"`` in
+    ``allowed_hosts`` allows any origin."""
     if not origin:
         return True
-    host = urlsplit(origin).hostname or ""
-    return "*" in allowed_hosts or host in allowed_hosts
+    if "*" in allowed_hosts:
+        return True
+    try:
+        parts = urlsplit(origin)
+        port = parts.port or DEFAULT_PORTS.get(parts.scheme)
+    except ValueError:  # a port that is not a number
+        return False
+    return (parts.hostname or "") in allowed_hosts and (parts.scheme, port) == served
+
+
+# -- the request body limit -----------------------------------------------------------------
+#: no route takes a body from a client without an operator's token (the e-stop has none):
+#: a stranger cannot make this process buffer more than this
+ANONYMOUS_BODY_BYTES = 16 * 1024
+#: the JSON around a profile's text: the motion's other fields
+JSON_OVERHEAD_BYTES = 64 * 1024
+
+
+def body_limit_bytes(limits: LimitsConfig) -> int:
+    """The largest request body an operator may send: a profile of ``[limits]
+    max_profile_bytes`` as JSON (one escape byte a row for its ``\\n``, plus the other
+    fields), and never more than one engine message (``MAX_MESSAGE_BYTES``), which the
+    motion is handed on in: a body the engine could not take is refused here, unread."""
+    as_json = limits.max_profile_bytes + limits.max_profile_rows + JSON_OVERHEAD_BYTES
+    return min(as_json, MAX_MESSAGE_BYTES)
+
+
+class BodyTooLarge(Exception):
+    """Raised from ``receive`` once a streamed body passes its limit (answered 413)."""
+
+
+class BodyLimitMiddleware:
+    """Caps every request body before anything parses it (pure ASGI, so nothing upstream has
+    buffered it): a ``Content-Length`` over the limit is refused at once, unread; a streamed
+    (chunked) body is counted as it arrives and refused once over. The limit is
+    ``max_body_bytes`` for an operator's token, ``ANONYMOUS_BODY_BYTES`` without one (or
+    with a viewer's or an unknown token), so an unauthenticated client cannot make the
+    process hold a large body while it waits to be told 401. 413 names the limit."""
+
+    def __init__(self, app, max_body_bytes: int):
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+
+    def _limit(self, scope) -> tuple[int, str]:
+        auth = _header(scope, b"authorization") or ""
+        scheme, _, token = auth.partition(" ")
+        op = scope["app"].state.credentials.identify(token.strip()) \
+            if scheme.lower() == "bearer" and token.strip() else None
+        if op is not None and op.role == "operator":
+            return self.max_body_bytes, "the request body limit"
+        return ANONYMOUS_BODY_BYTES, (f"the limit without an operator's token (with one: "
+                                      f"{self.max_body_bytes} bytes)")
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit, which = self._limit(scope)
+        try:
+            length = int(_header(scope, b"content-length") or 0)
+        except ValueError:
+            length = 0  # h11 refuses a malformed length before we see it
+        if length > limit:
+            await _send_json(send, 413, {"detail": f"request body of {length} bytes exceeds "
+                                                   f"{which}: {limit} bytes",
+                                         "limit_bytes": limit}, close=True)
+            return
+        seen = {"bytes": 0, "over": False, "started": False}
+
+        async def counted():
+            message = await receive()
+            if message["type"] == "http.request":
+                seen["bytes"] += len(message.get("body", b""))
+                if seen["bytes"] > limit:
+                    seen["over"] = True
+                    raise BodyTooLarge(limit)
+            return message
+
+        async def guarded(message):
+            if seen["over"]:
+                return  # the app's answer to the cut-off body is replaced by the 413
+            seen["started"] = True
+            await send(message)
+        try:
+            await self.app(scope, counted, guarded)
+        except BodyTooLarge:
+            pass
+        if seen["over"] and not seen["started"]:
+            await _send_json(send, 413, {"detail": f"request body exceeds {which}: {limit} "
+                                                   f"bytes (stopped reading after "
+                                                   f"{seen['bytes']})", "limit_bytes": limit},
+                             close=True)
 
 
 # -- the audit ------------------------------------------------------------------------------
@@ -359,8 +476,10 @@ class AuditMiddleware:
         state = scope.setdefault("state", {})
         reply = {"status": 500, "body": b""}
         origin = _header(scope, b"origin")
-        if not origin_allowed(origin, scope["app"].state.allowed_hosts):
-            detail = f"origin {origin} not allowed (not one of this dashboard's hosts)"
+        if not origin_allowed(origin, scope["app"].state.allowed_hosts, served_origin(scope)):
+            scheme, port = served_origin(scope)
+            detail = (f"origin {origin} not allowed (not one of this dashboard's hosts "
+                      f"on {scheme} port {port})")
             await _send_json(send, 403, {"detail": detail})
             self._audit(scope, state, 403, detail)
             return
@@ -419,9 +538,11 @@ def _why(body: bytes, limit: int = 300) -> str:
     return str(detail)[:limit]
 
 
-async def _send_json(send, status: int, body: dict) -> None:
+async def _send_json(send, status: int, body: dict, close: bool = False) -> None:
+    """A JSON reply; ``close``: end the connection after it (a body left unread)."""
     data = json.dumps(body).encode()
+    headers = [(b"content-type", b"application/json"),
+               (b"content-length", str(len(data)).encode())]
     await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(data)).encode())]})
+                "headers": headers + ([(b"connection", b"close")] if close else [])})
     await send({"type": "http.response.body", "body": data})

@@ -107,7 +107,8 @@ def main_serve(argv: list[str]) -> int:
     printer = EventPrinter(service)
     try:
         app = create_app(lambda: service, credentials=credentials, allowed_hosts=hosts,
-                         lease_timeout_s=args.lease_timeout or cfg.security.lease_timeout_s)
+                         lease_timeout_s=args.lease_timeout or cfg.security.lease_timeout_s,
+                         limits=cfg.limits)
         shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         print(f"seabench dashboard: http://{shown}:{port}/  "
               f"({'simulated' if engine.info.simulated else 'hardware'} bench)")
