@@ -26,12 +26,13 @@ def test_a_burst_of_one_alarm_is_counted_on_one_entry_and_pushes_nothing_out():
     assert nxt["id"] == first["id"] + 1
 
 
-def test_an_acknowledged_alarm_or_another_text_is_a_new_entry():
+def test_an_acknowledged_alarm_or_another_text_is_a_new_entry_interleaved_ones_repeat():
     log = EventLog(maxlen=10, alarms_maxlen=5)
     a = log.add("estop", "emergency stop by ana from 10.0.0.2", severity="alarm")
     log.acknowledge(a["id"], "ana")
     b = log.add("estop", "emergency stop by ana from 10.0.0.2", severity="alarm")
     c = log.add("estop", "emergency stop by bob from 10.0.0.3", severity="alarm")
     d = log.add("estop", "emergency stop by ana from 10.0.0.2", severity="alarm")
-    assert len({a["id"], b["id"], c["id"], d["id"]}) == 4          # only the newest repeats
-    assert [e.get("repeats", 0) for e in log.list(severity="alarm")] == [0, 0, 0, 0]
+    # a after its acknowledgement is b, a new entry; c is another text; d repeats b
+    assert len({a["id"], b["id"], c["id"]}) == 3 and d["id"] == b["id"]
+    assert [e.get("repeats", 0) for e in log.list(severity="alarm")] == [0, 1, 0]

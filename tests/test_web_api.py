@@ -101,6 +101,18 @@ def test_estop_needs_no_token(client, service):
     assert r.status_code == 200 and r.json()["state"] == "fault" and r.json()["who"] == "anonymous"
 
 
+def test_a_burst_of_estops_is_one_alarm_with_its_count(client, service):
+    """30 e-stops: the repeated fault transition is one alarm entry counting them, so the
+    alarms before it stay in the kept list; the API carries the count, the last time and who."""
+    for _ in range(30):
+        assert client.post("/api/estop").status_code == 200
+    alarms = client.get("/api/events", params={"severity": "alarm"}).json()
+    repeated = [e for e in alarms if e["text"] == "fault → fault: emergency stop requested"]
+    assert len(repeated) == 1, [e["text"] for e in alarms][-10:]
+    [e] = repeated
+    assert e["repeats"] >= 28 and e["last_utc"] >= e["utc"] and e["last_who"] == "anonymous"
+
+
 def test_openapi_documents_every_route(client):
     paths = client.get("/openapi.json").json()["paths"]
     for p in ("/api/status", "/api/enable", "/api/start", "/api/preflight", "/api/stop",

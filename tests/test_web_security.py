@@ -252,7 +252,9 @@ def test_estop_needs_no_token_and_is_logged_with_who_and_where(client):
     r = client.post("/api/estop")
     assert r.status_code == 200 and r.json()["state"] == "fault" and r.json()["who"] == "anonymous"
     stops = [e for e in _events_since(client, first) if e["kind"] == "estop"]
-    assert len(stops) == 1 and stops[0]["who"] == "anonymous" and WHERE in stops[0]["text"]
+    host = WHERE.rsplit(":", 1)[0]       # the host: each request's port would split a burst
+    assert len(stops) == 1 and stops[0]["who"] == "anonymous"
+    assert stops[0]["text"] == f"emergency stop by anonymous from {host}", stops[0]
     # with a token it is named after its operator (even a viewer may stop the bench)
     r = client.post("/api/estop", headers=auth("vera"))
     assert r.status_code == 200 and r.json()["who"] == "vera"
@@ -622,7 +624,7 @@ def test_served_a_huge_content_length_is_refused_at_once_unread(served):
             b"Content-Type: application/json\r\nContent-Length: 300000000\r\n\r\n")
     reply = _raw(served, head, b'{"profile_csv": "aaaa')
     assert reply.startswith(b"HTTP/1.1 413 "), reply[:300]
-    assert f"300000000 bytes exceeds the limit without an operator's token".encode() in reply
+    assert b"300000000 bytes exceeds the limit without an operator's token" in reply
     token = f"Authorization: Bearer {SERVED_TOKEN}\r\n".encode()
     reply = _raw(served, head.replace(b"Host:", token + b"Host:"), b'{"profile_csv": "aaaa')
     assert reply.startswith(b"HTTP/1.1 413 ") and f"{LIMIT} bytes".encode() in reply, reply

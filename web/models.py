@@ -177,6 +177,11 @@ class Event(BaseModel):
     needs_ack: bool
     acked_by: str | None
     acked_utc: str | None
+    #: the same alarm again within a minute, counted here instead of a new entry (a burst of
+    #: e-stops): how many more times, the last one's time and who
+    repeats: int = 0
+    last_utc: str | None = None
+    last_who: str | None = None
 
 
 class Pose(BaseModel):

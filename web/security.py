@@ -512,7 +512,9 @@ class AuditMiddleware:
             else:
                 log.warning(text)
         elif path == "/api/estop" and events is not None:
-            events.add("estop", f"emergency stop by {who} from {where}", who=who, severity="alarm")
+            # the host, not its port: a burst from one client (a connection per request,
+            # each on its own port) is one alarm counting them (``EventLog``), not hundreds
+            events.add("estop", f"emergency stop by {who} from {host}", who=who, severity="alarm")
         else:
             log.log(logging.DEBUG if path in QUIET else logging.INFO,
                     "%s accepted (%d) for %s from %s", command, status, who, where)

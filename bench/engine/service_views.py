@@ -56,6 +56,8 @@ class EventLog:
     SEVERITIES = ("info", "warning", "alarm")
     #: an alarm repeating the newest one within this is counted on it, not kept again (s)
     REPEAT_WINDOW_S = 60.0
+    #: ... among this many of the newest alarms (a burst interleaves a few kinds)
+    REPEAT_LOOKBACK = 8
 
     def __init__(self, maxlen: int = 2000, alarms_maxlen: int = 1000) -> None:
         self._lock = threading.Lock()
@@ -88,20 +90,21 @@ class EventLog:
         return event
 
     def _keep_alarm(self, event: dict[str, Any]) -> dict[str, Any]:
-        """Keep ``event`` among the alarms; one that repeats the newest unacknowledged alarm
-        (same kind and text, within ``REPEAT_WINDOW_S``: a burst of e-stops, a held key) is
-        counted on it instead (``repeats``, ``last_utc``, the last ``who``), so a flood cannot
-        push the other alarms out. Returns the entry that holds it."""
-        last = self._alarms[-1] if self._alarms else None
-        if (last is not None and last["acked_by"] is None and last["kind"] == event["kind"]
-                and last["text"] == event["text"]
-                and event["wall_s"] - last.get("last_wall_s", last["wall_s"])
-                <= self.REPEAT_WINDOW_S):
-            last["repeats"] = last.get("repeats", 0) + 1
-            last["last_wall_s"], last["last_utc"] = event["wall_s"], event["utc"]
-            if event["who"]:
-                last["last_who"] = event["who"]
-            return last
+        """Keep ``event`` among the alarms; one that repeats an unacknowledged alarm among
+        the newest ``REPEAT_LOOKBACK`` (same kind and text, within ``REPEAT_WINDOW_S``: a
+        burst of e-stops, each an e-stop alarm and a fault transition, a held key) is counted
+        on it instead (``repeats``, ``last_utc``, the last ``who``), so a flood cannot push
+        the other alarms out. Returns the entry that holds it."""
+        for last in reversed(self._alarms[-self.REPEAT_LOOKBACK:]):
+            if (last["acked_by"] is None and last["kind"] == event["kind"]
+                    and last["text"] == event["text"]
+                    and event["wall_s"] - last.get("last_wall_s", last["wall_s"])
+                    <= self.REPEAT_WINDOW_S):
+                last["repeats"] = last.get("repeats", 0) + 1
+                last["last_wall_s"], last["last_utc"] = event["wall_s"], event["utc"]
+                if event["who"]:
+                    last["last_who"] = event["who"]
+                return last
         if len(self._alarms) >= self._alarms_maxlen:
             acked = next((i for i, e in enumerate(self._alarms) if e["acked_by"] is not None), 0)
             del self._alarms[acked]

@@ -513,7 +513,7 @@ async function refreshEvents() {
     const cls = e.acked_by ? "acked" : (e.severity === "alarm" ? "bad" : e.severity === "warning" ? "warn" : "");
     const ack = e.needs_ack ? (e.acked_by ? `<span class="muted">✓ ${esc(e.acked_by)}</span>` :
       `<button class="ack" data-id="${e.id}" aria-label="acknowledge event ${e.id}" ${canAck ? "" : "disabled"}>Ack</button>`) : "";
-    return `<tr class="${cls}" data-id="${e.id}"><td>${esc(e.utc.slice(11, 23))}</td><td>${esc(e.severity || "")}</td><td>${esc(e.kind)}</td><td>${esc(e.who)}</td><td>${esc(e.text)}</td><td>${ack}</td></tr>`;
+    return `<tr class="${cls}" data-id="${e.id}"><td>${esc(e.utc.slice(11, 23))}</td><td>${esc(e.severity || "")}</td><td>${esc(e.kind)}</td><td>${esc(e.who)}</td><td>${esc(e.text)}${e.repeats ? ` <span class="muted">×${e.repeats + 1}, last ${esc((e.last_utc || "").slice(11, 19))}${e.last_who ? " by " + esc(e.last_who) : ""}</span>` : ""}</td><td>${ack}</td></tr>`;
   }).join("");
   const n = list.filter((e) => e.needs_ack && !e.acked_by).length;
   $("#unacked").hidden = n === 0; $("#unacked").textContent = n;
