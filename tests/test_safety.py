@@ -229,13 +229,18 @@ def test_envelope_limit_trips():
     assert cause.startswith("limit: heave measured 110.0 mm exceeds the envelope +-100.0 mm")
 
 
+async def _playing_rough(rt) -> None:
+    """Parked, then 5.3 s into a 30 s rough play (past its 2 s taper in: the legs move)."""
+    await enable_and_park(rt)
+    planned = plan_motion({"preset": "rough", "duration_s": 30}, default_taper_s=2)
+    rt.start(planned.motion, planned.duration_s)
+    await asyncio.sleep(5.3)
+
+
 def test_emergency_stop_zeroes_every_leg_within_one_loop_period():
     async def go():
         async with bench_session(CFG, sim=True) as rt:
-            await enable_and_park(rt)
-            planned = plan_motion({"preset": "rough", "duration_s": 30}, default_taper_s=2)
-            rt.start(planned.motion, planned.duration_s)
-            await asyncio.sleep(5.3)
+            await _playing_rough(rt)
             moving = [abs(commanded_rpm(tw)) for tw in leg_twins(rt)]
             assert max(moving) > 1.0, "legs should be moving before the stop"
             loop = asyncio.get_running_loop()
@@ -266,10 +271,7 @@ def test_a_burst_of_estops_queues_one_zeroing_and_the_loop_keeps_its_period():
     for one, the loop's cycles keep their period, and an e-stop after it zeroes again."""
     async def go():
         async with bench_session(CFG, sim=True) as rt:
-            await enable_and_park(rt)
-            planned = plan_motion({"preset": "rough", "duration_s": 30}, default_taper_s=2)
-            rt.start(planned.motion, planned.duration_s)
-            await asyncio.sleep(5.3)
+            await _playing_rough(rt)
             loop = asyncio.get_running_loop()
             ok = [leg.channel.stats.ok for leg in rt.legs]
             t_stop, cycles = loop.time(), rt.stats.cycles

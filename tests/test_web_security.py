@@ -304,15 +304,7 @@ def test_every_refused_command_is_an_event_with_who_where_and_why(client):
 def test_the_token_never_appears_in_status_events_or_runs(client, runs_dir):
     lease = _acquire(client, "alice")
     client.post("/api/enable", headers={"Authorization": f"Bearer {TOKENS['alice']}x"})
-    r = client.post("/api/enable", headers=auth("alice", lease))
-    assert r.status_code == 200, r.text
-    _wait_state(client, {"parked"})
-    r = client.post("/api/start", json=SHORT, headers=auth("alice", lease))
-    assert r.status_code == 200, r.text
-    _wait_state(client, {"running", "tapering_out"})
-    _wait_state(client, {"parked"})
-    client.app.state.service.flush_records()
-    run = client.get(f"/api/runs/{r.json()['detail']['run_id']}").json()
+    run = client.get(f"/api/runs/{_play_short(client, lease)}").json()
     assert run["manifest"]["operator"] == "alice"
     texts = [client.get(p, headers=auth("alice")).text for p in ("/api/status", "/api/events")]
     texts.append(str(run))
@@ -468,8 +460,13 @@ def _a_run(c: TestClient) -> str:
     runs = c.get("/api/runs").json()
     if runs:
         return runs[0]["run_id"]
-    lease = _acquire(c, "alice")
-    assert c.post("/api/enable", headers=auth("alice", lease)).status_code == 200
+    return _play_short(c, _acquire(c, "alice"))
+
+
+def _play_short(c: TestClient, lease: str) -> str:
+    """Enable, play SHORT as alice (who holds ``lease``) to Parked; the run id."""
+    r = c.post("/api/enable", headers=auth("alice", lease))
+    assert r.status_code == 200, r.text
     _wait_state(c, {"parked"})
     r = c.post("/api/start", json=SHORT, headers=auth("alice", lease))
     assert r.status_code == 200, r.text
