@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import re
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from seabench.bench.campaigns.campaign import (CampaignRefused, Limit, judge, lo
 from seabench.bench.config import load_config
 from seabench.bench.campaigns.report import PAPER_DEFORMATION_MM
 from seabench.bench.store.runread import RunReader
-from seabench.bench.loop.session import bench_session
+from seabench.bench.loop.session import bench_session, enable_and_park
 from seabench.drivers import clock
 from seabench.drivers.errors import ConfigError
 
@@ -142,6 +143,48 @@ def test_run_refuses_before_any_speed_command(tmp_path, capsys):
     servo, speed = clock.run(go(), virtual=True)
     assert not any(servo) and speed == [0.0] * 6
     assert not runs.exists()
+
+
+LONG = """\
+name = "long"
+[[steps]]
+name = "hour"
+regular = { heave_mm = 8.0, heave_period_s = 4.0 }
+duration_s = 7200.0
+"""
+
+
+@pytest.mark.timeout(120)
+def test_a_long_steps_pre_flight_does_not_stall_the_loop(tmp_path):
+    """A 2 h step's pre-flight (720 000 samples, seconds of work) runs off the loop's thread:
+    on real time the loop keeps its period while the campaign is being planned."""
+    camp = load_campaign(write(tmp_path, LONG))
+
+    async def go():
+        async with bench_session(load_config(), sim=True) as rt:
+            await enable_and_park(rt)
+            gaps = [0.0]
+
+            async def ticker():       # the loop's thread as any task on it sees it
+                last = time.monotonic()
+                while True:
+                    await asyncio.sleep(0.01)
+                    now = time.monotonic()
+                    gaps[0], last = max(gaps[0], now - last), now
+            tick = asyncio.create_task(ticker())
+            task = asyncio.create_task(run_campaign(rt, camp, runs_dir=str(tmp_path / "runs"),
+                                                    operator="t"))
+            t0 = time.monotonic()
+            while rt.safety.state.value != "running" and time.monotonic() - t0 < 60:
+                await asyncio.sleep(0.05)
+            planned_s = time.monotonic() - t0
+            for t in (task, tick):
+                t.cancel()
+            await asyncio.gather(task, tick, return_exceptions=True)
+            return planned_s, gaps[0]
+    planned_s, gap_s = asyncio.run(go())
+    assert planned_s > 0.5, planned_s           # the pre-flight took time worth the test
+    assert gap_s < 0.5, (gap_s, planned_s)      # the loop was never held for long
 
 
 # -- PASS / FAIL / ERROR and resuming --------------------------------------------------------

@@ -314,7 +314,9 @@ async def run_campaign(rt, campaign, *, runs_dir: str, operator: str, resume: bo
     "skipped", "error"}...]}``. Raises CampaignRefused before anything moves if a step is
     outside the envelope; an interruption (cancel, KeyboardInterrupt) closes the step's run
     as ``stopped`` and leaves the state file so that a re-run resumes."""
-    plan = list(plan_campaign(campaign, rt.config))
+    # every step's pre-flight (100 Hz samples of the whole step: seconds for an hour-long
+    # one) off the loop's thread: the loop keeps holding the platform meanwhile
+    plan = await asyncio.to_thread(lambda: list(plan_campaign(campaign, rt.config)))
     refuse_if_outside(plan)
     state = load_state(runs_dir, campaign) if resume else {
         "campaign": campaign.name, "sha256": campaign.sha256, "source": campaign.source,
