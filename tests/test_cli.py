@@ -317,21 +317,17 @@ def test_ctrl_c_tapers_a_play_out_and_a_second_one_stops_at_once(tmp_path: Path)
     assert json.loads(manifest.read_text())["outcome"] == "stopped"
 
 
-def test_throughput_figures_carry_the_interpreter_and_a_host_speed_reference():
-    """``bench perf sim`` prints its figures beside the interpreter that made them and a fixed
-    pure-Python loop timed before and after (the host's speed in those minutes)."""
-    import math
+def test_throughput_figures_carry_the_interpreter():
+    """``bench perf sim`` prints its figures beside the interpreter that made them (a static,
+    PGO-built CPython ran the stack ~15 % faster than a shared-libpython one here)."""
     import sys
 
-    from seabench.bench.loop.loopstats import REFERENCE_STEPS, interpreter, python_reference_us
+    from seabench.bench.loop.loopstats import interpreter
 
     info = interpreter()
     assert info["python"] == sys.version.split()[0] and info["executable"] == sys.executable
     lib = info["libpython"]
     assert lib in ("static", "unknown") or ("libpython" in lib and os.path.exists(lib)), lib
-    one = python_reference_us(repeat=1)
-    # at least a ten-nanosecond step, at most a millisecond: a timing, not a constant
-    assert math.isfinite(one) and REFERENCE_STEPS * 0.01 < one < REFERENCE_STEPS * 1000
 
 
 # -- bad input: one line, exit 2, never a traceback ---------------------------------------------

@@ -3,7 +3,6 @@ compute time, overruns, and per-bus utilisation."""
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import threading
@@ -96,39 +95,6 @@ def _jitter_summary(ms: np.ndarray, sleep_s: float) -> dict:
     return {"sleep_ms": sleep_s * 1e3, "samples": int(ms.size),
             "late_p50_ms": float(np.median(ms)), "late_p99_ms": float(np.percentile(ms, 99)),
             "late_p999_ms": float(np.percentile(ms, 99.9)), "late_max_ms": float(ms.max())}
-
-
-#: the host's Python speed reference (``python_reference_us``): this many steps of a fixed
-#: pure-Python loop (a call, float arithmetic, an attribute and a list per step)
-REFERENCE_STEPS = 20_000
-
-
-class _Ref:
-    __slots__ = ("x",)
-
-    def __init__(self) -> None:
-        self.x = 0.0
-
-
-def _ref_step(r: _Ref, i: int) -> float:
-    r.x = r.x * 0.999 + math.sqrt(i) * 0.5
-    return r.x
-
-
-def python_reference_us(repeat: int = 5) -> float:
-    """The best of ``repeat`` timings (us) of ``REFERENCE_STEPS`` steps of a fixed pure-Python
-    loop: the host's speed now, taken beside a throughput figure (a shared VM's speed moves by
-    up to 2x between minutes, and a figure taken in a slow minute says so here). It does not
-    rank interpreters: Debian's static python3.11 ran the simulated stack ~15 % faster than
-    pyenv's shared-libpython build on one VM, with this loop equally fast on both."""
-    best = math.inf
-    for _ in range(repeat):
-        r, out = _Ref(), []
-        t0 = time.perf_counter()
-        for i in range(REFERENCE_STEPS):
-            out.append(_ref_step(r, i))
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e6
 
 
 def interpreter() -> dict:

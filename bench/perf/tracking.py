@@ -13,9 +13,8 @@
         seconds per wall second, on the ideal and the dynamic plant ([sim] plant) one after
         the other, each plant's whole session (set-up and parking included) in the wall time,
         after an untimed 12 s warm-up play that takes the process's one-off costs (imports,
-        first calls) off whichever plant runs first; the interpreter and a fixed pure-Python
-        reference loop timed before and after (``loopstats.python_reference_us``) beside the
-        figures; with --compare-pty, one state
+        first calls) off whichever plant runs first; the interpreter beside the figures
+        (``loopstats.interpreter``); with --compare-pty, one state
         (configured plant) also in real time on the pseudo-terminal link, and the tracking
         figures of both side by side.
     bench perf loop [--duration 600] [--json]
@@ -38,7 +37,7 @@ from seabench.drivers import clock
 
 from seabench.bench.config import BenchConfig, load_config
 from seabench.bench.loop.loopstats import (LOOP_TARGET_P99_ERROR_MS, HostProbe, host_floor_note,
-                                            interpreter, python_reference_us)
+                                            interpreter)
 from seabench.bench.analysis.metrics import reversal_metrics
 from seabench.bench.loop.motionspec import parse_jonswap, plan_motion
 from seabench.bench.store.run_record import json_clean
@@ -249,7 +248,7 @@ def main_sim(argv: list[str]) -> int:
     args = p.parse_args(argv)
     cfg = load_config(args.config)
     extra = {"duration_s": args.duration}
-    host = {**interpreter(), "reference_us": [python_reference_us()]}
+    host = interpreter()
     # The process's one-off costs (lazy imports, first calls) on an untimed short play first:
     # otherwise the plant timed first pays them and the other does not.
     w0 = time.perf_counter()
@@ -269,7 +268,6 @@ def main_sim(argv: list[str]) -> int:
         plants[name] = {"virtual": virtual, "played_s": played, "wall_s": wall,
                         "speedup": played / wall, "plays_wall_s": plays_wall,
                         "plays_speedup": played / plays_wall}
-    host["reference_us"].append(python_reference_us())
     out: dict[str, Any] = {**plants[cfg.sim.plant], "plant": cfg.sim.plant, "plants": plants,
                            "warmup_s": WARMUP_S, "warmup_wall_s": warmup_wall_s, "host": host}
     virtual = out["virtual"]
@@ -298,10 +296,7 @@ def main_sim(argv: list[str]) -> int:
             print(f"  {name:9} {s['virtual_s']:6.1f} s in {s['wall_s']:5.2f} s "
                   f"({s['virtual_s'] / s['wall_s']:.1f}x)")
     print(f"dynamic / ideal: {plants['dynamic']['speedup'] / plants['ideal']['speedup']:.2f}")
-    ref = host["reference_us"]
-    print(f"host: Python {host['python']} ({host['executable']}, libpython {host['libpython']}); "
-          f"reference loop {ref[0] / 1e3:.2f} ms before the plays, {ref[1] / 1e3:.2f} ms after "
-          f"(the host's speed in those minutes: on a shared VM it varies between runs)")
+    print(f"host: Python {host['python']} ({host['executable']}, libpython {host['libpython']})")
     if args.compare_pty:
         v, r = virtual[args.compare_pty], out["pty"][args.compare_pty]
         print(f"\n{args.compare_pty}: virtual time (in-process) vs real time (pty, pymodbus)")
