@@ -301,8 +301,8 @@ async def play_recorded(rt, planned: PlannedMotion, runs_dir: str, operator: str
     """Open a recording in ``runs_dir`` (parked), play ``planned`` and close the recording:
     ``completed`` with the metrics, ``fault`` when the bench did not end parked or the session
     failed, ``stopped`` when interrupted or when ``stop_asked()`` says a stop was asked for
-    (it then tapered out and parked, its metrics kept). Returns ``play``'s result with ``run_id`` (and
-    ``recording_error`` when the record could not be finalised). Raises NotRecorded, naming
+    (it then tapered out and parked, its metrics kept). Returns ``play``'s result with
+    ``run_id`` (and ``recording_error`` when the record could not be finalised). Raises NotRecorded, naming
     the directory, before anything moves when the run cannot be created.
 
     ``reference``: the target a drive aims at (recorded and judged as the commanded pose,
