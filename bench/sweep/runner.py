@@ -120,8 +120,8 @@ def check_seas(cases: list[Case], config: str | None = None) -> list[str]:
     the cases that were let through would leave out exactly the largest motions. Returns the
     pre-flight's warnings, a line per sea that has any."""
     from seabench.bench.config import load_config
-    from seabench.bench.loop.motionspec import plan_motion, preflight, steady_window_problem
-    from seabench.controllers.seastate import MotionError
+    from seabench.bench.loop.motionspec import (PREFLIGHT_RATE_HZ, plan_and_check,
+                                                steady_window_problem)
 
     if not cases:
         return []
@@ -133,15 +133,16 @@ def check_seas(cases: list[Case], config: str | None = None) -> list[str]:
             continue
         seen.add(c.sea_state)
         what = f"sea state {c.sea or c.sea_state!r} (case {c.id})"
-        try:
-            planned = plan_motion(c.motion, default_taper_s=cfg.loop.taper_s,
-                                  limits=cfg.limits)
-        except MotionError as err:
+        try:    # what the bench's own pre-flight of a motion does (its worker runs this)
+            planned, report = plan_and_check(c.motion, cfg.platform, cfg.limits,
+                                             default_taper_s=cfg.loop.taper_s,
+                                             rate_hz=PREFLIGHT_RATE_HZ, want_motion=True,
+                                             loop=cfg.loop)
+        except ConfigError as err:
             raise ConfigError(f"{what}: {err}; no case was started") from None
         problem = steady_window_problem(planned, cfg.limits)
         if problem:
             raise ConfigError(f"{what}: {problem}; no case was started")
-        report = preflight(planned, cfg.platform, cfg.limits, loop=cfg.loop)
         if not report.accepted:
             raise ConfigError(f"{what}: pre-flight {report.message}; no case was started")
         if report.warnings:
