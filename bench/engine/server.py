@@ -61,6 +61,12 @@ OVER_LIMIT_READ_S = 2.0
 REFUSAL_LOG_PERIOD_S = 5.0
 
 
+def _client_of(hello_args: dict) -> dict[str, str]:
+    """Who a connection says it is in its ``hello`` (kind and user, bounded in length)."""
+    return {"kind": str(hello_args.get("client", "cli"))[:20],
+            "user": str(hello_args.get("user", ""))[:64]}
+
+
 class Engine:
     """The protocol server around one open ``BenchService``."""
 
@@ -136,8 +142,7 @@ class Engine:
                     await self._stream(writer, float(args.get("rate_hz", 20.0)))
                     break
                 if cmd == "hello":
-                    client = {"kind": str(args.get("client", "cli"))[:20],
-                              "user": str(args.get("user", ""))[:64]}
+                    client = _client_of(args)
                     reply = {"id": mid, "ok": True, "result": self.info()}
                 else:
                     reply = await self._reply(mid, cmd, args, client, conn)
@@ -187,8 +192,7 @@ class Engine:
                         return
                     cmd, args, mid = msg.get("cmd"), msg.get("args") or {}, msg.get("id")
                     if cmd == "hello" and first:
-                        client = {"kind": str(args.get("client", "cli"))[:20],
-                                  "user": str(args.get("user", ""))[:64]}
+                        client = _client_of(args)
                         writer.write(encode({"id": mid, "ok": True, "result": self.info()}))
                         await writer.drain()
                         continue
