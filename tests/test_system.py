@@ -24,7 +24,7 @@ import pytest
 
 from seabench.bench.config import load_config
 from seabench.bench.store.runread import open_run
-from seabench.bench.loop.safety import CommandRefused
+from seabench.bench.loop.safety import CommandRefused, State
 
 from helpers.simserve import SimServe, bench, bench_popen
 
@@ -281,6 +281,38 @@ def test_each_fault_action_during_a_motion(served, service, runs_dir, target, ac
     # bus, that meets one of leg2's late replies on the wire is lost (tests/test_faults.py)
     lost = {"leg1", "leg2"} if action == "delay" else {target}
     assert_recording_keeps_the_stop(service, runs_dir, run_id, lost)
+
+
+def test_the_at_rest_sample_is_recorded_however_slow_the_loop_thread(served, service,
+                                                                     runs_dir) -> None:
+    """The cycle that finds the platform at rest closes the faulted run's record, and its own
+    sample is the record's last: a listener that holds the loop's thread in that cycle (here
+    0.5 s, as a loaded host's scheduler can) gives the record's worker no chance to close it
+    before the sample is in."""
+    held: list[float] = []
+
+    def hold_at_rest(t_s: float, rt) -> None:
+        if not held and rt.safety.state is State.FAULT and rt.at_rest:
+            held.append(t_s)
+            time.sleep(0.5)
+
+    to_parked(service)
+    run_id = start_and_wait_running(service, SHORT, 1.5)
+    listeners = service.rt.sample_listeners
+    # between the service's closing listener and the record's own, which came with the run
+    listeners.insert(listeners.index(service._finish_when_at_rest) + 1, hold_at_rest)
+    try:
+        served.fault("leg2", "alarm", alarm="AL006")
+        wait_until(lambda: not service.status(0)["recording"], 15, "the faulted run's record closes")
+    finally:
+        listeners.remove(hold_at_rest)
+        served.fault("all", "clear")
+        to_parked(service)
+        service.flush_records()
+    assert held, "never at rest"
+    assert_recording_keeps_the_stop(service, runs_dir, run_id, {"leg2"})
+    with open_run(run_id, directory=runs_dir) as run:
+        assert run.arrays()["t_s"][-1] >= held[0]
 
 
 def assert_recording_keeps_the_stop(svc, runs_dir: Path, run_id: str,

@@ -484,7 +484,12 @@ class BenchService:
             if rec is not None:
                 rec.command("bench", "at rest: legs stand, servos off" if rt.at_rest
                             else f"record closed {FAULT_RECORD_S:g} s after the fault, not at rest")
-            self._finish_recording(outcome)
+            # closed once this cycle's listeners are done: the record's own listener may come
+            # after this one, and a worker closing it meanwhile would lose the at-rest sample
+            try:
+                asyncio.get_running_loop().call_soon(self._finish_recording, outcome)
+            except RuntimeError:  # not on the loop (a listener called from elsewhere)
+                self._finish_recording(outcome)
 
     # -- telemetry and status -------------------------------------------------------------
     def _publish(self, t_s: float, rt: Runtime) -> None:

@@ -634,7 +634,7 @@ class Runtime(DriveSupervision, Auxiliaries):
         if self.safety.state in (State.RUNNING, State.TAPERING_OUT):
             self.history.add_cycle(t, self.pose_cmd, self.pose_meas, self.target_mm,
                                    self.pos_mm)
-        for fn in self.sample_listeners:
+        for fn in tuple(self.sample_listeners):  # a recording unhooks from a worker thread
             fn(t, self)
 
     def snapshot(self) -> dict:
