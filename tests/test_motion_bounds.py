@@ -159,6 +159,43 @@ def test_a_second_concurrent_preflight_is_refused(client):
     assert first["r"].status_code == 200, first["r"].text
 
 
+def test_anothers_long_preflight_does_not_refuse_the_control_holders_start(client):
+    """Pre-flights anyone asks for share one worker, refused while it is busy; a Start's
+    pre-flight has its own, so an operator without the lease who keeps asking cannot keep
+    the holder's Start refused."""
+    from seabench.bench.loop.preflight_worker import WORKER
+    from seabench.bench.loop.safety import State
+    long = {"irregular": {"hs_m": 2, "tp_s": 8}, "prototype": True, "duration_s": 3600}
+    service = client.app.state.service
+    service.preflight({"preset": "moderate", "duration_s": 12})  # the worker process is up
+    service.enable("bounds")
+    deadline = time.monotonic() + 30
+    while service.rt.safety.state is not State.PARKED and time.monotonic() < deadline:
+        time.sleep(0.05)  # waiting for the platform to park, not timing it
+    assert service.rt.safety.state is State.PARKED
+    first: dict = {}
+    asker = threading.Thread(target=lambda: first.update(r=service.preflight(long)))
+    asker.start()
+    try:
+        while asker.is_alive() and not WORKER.busy:  # until the long one holds the worker
+            time.sleep(0.005)
+        assert WORKER.busy, "the long pre-flight ended before it was seen running"
+        r = client.post("/api/start", json={"preset": "moderate", "duration_s": 12})
+        still_busy = WORKER.busy
+    finally:
+        asker.join(120)
+        service.stop("bounds")
+        deadline = time.monotonic() + 30
+        while (service.rt.safety.state is not State.PARKED or service.status(0)["recording"]
+               ) and time.monotonic() < deadline:
+            time.sleep(0.05)  # parked, and the run's record closed
+        service.flush_records()
+    assert r.status_code == 200, r.text
+    assert r.json()["detail"]["run_id"]
+    assert still_busy, "the long pre-flight was over before the start was answered"
+    assert first["r"]["accepted"] in (True, False)
+
+
 # -- the pre-flight itself ------------------------------------------------------------------
 CONFIG = PlatformConfig()
 GEOM = PlatformGeometry.from_config(CONFIG)

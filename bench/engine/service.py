@@ -30,7 +30,7 @@ from seabench.drivers.errors import ConfigError
 
 from seabench.bench.config import CAMPAIGN_NAME, BenchConfig, campaign_names, find_campaign
 from seabench.bench.loop.motionspec import MotionSpec, PlannedMotion, parse_spec
-from seabench.bench.loop.preflight_worker import WORKER
+from seabench.bench.loop.preflight_worker import START_WORKER, WORKER
 from seabench.bench.loop.runtime import Runtime
 from seabench.bench.loop.safety import CommandRefused, State, Transition
 from seabench.bench.engine.service_views import (ArmDisplay, EventLog, LatestValue, allowed, device_health, or_nan,
@@ -113,7 +113,8 @@ class BenchService:
             self._thread.join()
             raise self._error
         self._workers.submit(lambda: None).result()  # its thread now, not mid-test or mid-run
-        WORKER.warm()  # the first pre-flight does not wait for a cold worker
+        WORKER.warm()  # the first pre-flight (and start) does not wait for a cold worker
+        START_WORKER.warm()
         self.events.add("service", f"bench connected ({'simulated' if self.sim else 'hardware'}, "
                         f"{self.cfg.loop.rate_hz:g} Hz loop)")
         return self
@@ -243,14 +244,17 @@ class BenchService:
         assert self._loop is not None  # _command ran in it
         return asyncio.run_coroutine_threadsafe(done(), self._loop).result(COMMAND_TIMEOUT_S)
 
-    def plan(self, spec: dict | MotionSpec, want_motion: bool = True
+    def plan(self, spec: dict | MotionSpec, want_motion: bool = True, *, for_start: bool = False
              ) -> tuple[PlannedMotion | dict, PreflightReport]:
-        """Validate a motion spec, then plan and pre-flight it in the worker process, within
+        """Validate a motion spec, then plan and pre-flight it in a worker process, within
         the configuration's ``[limits]``: (the planned motion, or only its description without
         ``want_motion``; the report). Raises ConfigError, or CommandRefused while another
-        pre-flight runs (one at a time: a client cannot queue unbounded work)."""
+        pre-flight runs in the same worker (one at a time: a client cannot queue unbounded
+        work). A Start's (``for_start``) has a worker of its own: asked-for pre-flights,
+        anyone's, do not hold it up."""
         data = parse_spec(spec).model_dump(exclude_none=True)
-        return WORKER.call((data, self.cfg.platform, self.cfg.limits),
+        worker = START_WORKER if for_start else WORKER
+        return worker.call((data, self.cfg.platform, self.cfg.limits),
                            {"default_taper_s": self.cfg.loop.taper_s, "want_motion": want_motion,
                             "rate_hz": max(self.cfg.loop.rate_hz, 50.0), "loop": self.cfg.loop})
 
@@ -289,9 +293,9 @@ class BenchService:
             raise
 
     def preflight_or_raise(self, spec: dict | MotionSpec) -> tuple[PlannedMotion, PreflightReport]:
-        """The planned motion and its accepted pre-flight (worker process); raises
+        """The planned motion and its accepted pre-flight (the Start's worker process); raises
         PreflightError when it leaves the envelope, ConfigError or CommandRefused."""
-        planned, report = self.plan(spec)
+        planned, report = self.plan(spec, for_start=True)
         report.raise_if_rejected()
         return planned, report  # type: ignore[return-value]
 

@@ -6,6 +6,9 @@ motion (``bench.loop.motionspec.plan_and_check``) in one child process, started 
 bench.loop.preflight_worker`` (not multiprocessing: a spawned multiprocessing child re-runs the
 caller's main script, so every user script would need a ``__main__`` guard) and reused, so a
 short motion costs one round trip. One job at a time: a client cannot queue unbounded work.
+Two such workers: ``WORKER`` for the pre-flights anyone may ask for (a client's "will this
+run?"), ``START_WORKER`` for the pre-flight a Start runs, so that another operator's long
+pre-flights cannot keep the control holder's Start refused.
 
 The pipe carries length-prefixed pickles: the parent sends ``(args, kwargs)``, the child
 answers ``(True, result)`` or ``(False, exception)``. The child ends when its stdin closes,
@@ -60,7 +63,8 @@ class PreflightWorker:
     call runs, or when the child gives no answer within ``TIMEOUT_S`` (it is then killed and the
     next call starts a fresh one)."""
 
-    def __init__(self) -> None:
+    def __init__(self, busy_text: str = "a pre-flight is already running") -> None:
+        self.busy_text = busy_text        # the refusal while a job runs
         self._busy = threading.Lock()     # one job at a time, refused rather than queued
         self._start = threading.Lock()
         self._proc: subprocess.Popen | None = None
@@ -84,7 +88,7 @@ class PreflightWorker:
 
     def call(self, args: tuple, kwargs: dict, timeout_s: float = TIMEOUT_S) -> Any:
         if not self._busy.acquire(blocking=False):
-            raise CommandRefused("a pre-flight is already running")
+            raise CommandRefused(self.busy_text)
         try:
             proc = self._process()
             try:
@@ -121,9 +125,12 @@ class PreflightWorker:
             proc.wait()
 
 
-#: the process's one worker, shared by every service in it
+#: the process's worker for asked-for pre-flights, shared by every service in it
 WORKER = PreflightWorker()
+#: the process's worker for the pre-flight of a Start (the control holder's, or a script's)
+START_WORKER = PreflightWorker("a start is already being pre-flighted")
 atexit.register(WORKER.stop)
+atexit.register(START_WORKER.stop)
 
 
 def main() -> int:
