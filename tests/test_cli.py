@@ -375,8 +375,11 @@ def test_a_config_that_is_not_utf8_is_named(tmp_path):
 @pytest.mark.parametrize("args, field", [
     (["--jonswap=-1,8,3.3,1"], "hs_m"),
     (["--jonswap", "2,0,3.3,1"], "tp_s"),
-    (["moderate", "--duration", "-5"], "duration_s"),
-    (["moderate", "--duration", "nan"], "duration_s"),
+    # an option the operator typed is named as typed, with the value given
+    (["moderate", "--duration", "-5"], "--duration: Input should be greater than 0 (got -5)"),
+    (["moderate", "--duration", "nan"], "--duration: "),
+    (["moderate", "--taper", "-1"], "--taper: Input should be greater than or equal to 0 (got -1)"),
+    (["moderate", "--duration", "90000"], "--duration: 90000 s exceeds the configured limit"),
 ])
 def test_play_prints_a_bad_motion_as_one_line(args, field):
     r = bench("play", *args, "--sim", "--fast")

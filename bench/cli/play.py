@@ -81,6 +81,21 @@ def motion_options_given(args: argparse.Namespace) -> list[str]:
     return [k for k, default in MOTION_DEFAULTS.items() if getattr(args, k) != default]
 
 
+#: the motion spec's fields that ``_motion_args`` sets from an option of its own
+_FLAG_OF = {"duration_s": ("--duration", "duration"), "cycles": ("--cycles", "cycles"),
+            "taper_s": ("--taper", "taper")}
+
+
+def _as_option(err: ConfigError, args: argparse.Namespace) -> ConfigError:
+    """``err`` about a spec field an option set, as that option with the value given
+    (``--duration: Input should be greater than 0 (got -5)``); any other as it is."""
+    flag, dest = _FLAG_OF.get(err.field, ("", ""))
+    if getattr(args, dest, None) is None:      # not set by its option (a preset's own)
+        return err
+    message, got = str(err).removeprefix(f"{err.field}: "), f"{getattr(args, dest):g}"
+    return ConfigError(message if got in message else f"{message} (got {got})", field=flag)
+
+
 def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
     """The motion the arguments name. ``--profile FILE`` is the local user's own file: it is
     read here and passed as its text (``profile_csv``), within ``[limits] max_profile_bytes``,
@@ -113,7 +128,10 @@ def spec_from_args(args: argparse.Namespace, cfg) -> MotionSpec:
         data["irregular"] = parse_jonswap(args.jonswap)
     if not args.rao and (args.relative_to or args.heading is not None):
         raise ConfigError("--relative-to and --heading go with --rao TABLE@X,Y,Z and --jonswap")
-    return parse_spec(data)
+    try:
+        return parse_spec(data)
+    except ConfigError as err:
+        raise _as_option(err, args) from None
 
 
 def plan_from_args(args: argparse.Namespace, cfg, spec: MotionSpec | None = None
@@ -126,6 +144,8 @@ def plan_from_args(args: argparse.Namespace, cfg, spec: MotionSpec | None = None
                               limits=cfg.limits, profile_source=getattr(args, "profile", "") or "")
     except MotionError as err:
         raise ConfigError(str(err)) from None
+    except ConfigError as err:
+        raise _as_option(err, args) from None
     return planned, preflight(planned, cfg.platform, cfg.limits, loop=cfg.loop)
 
 
