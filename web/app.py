@@ -49,7 +49,7 @@ from .models import (CommandResult, ControlInfo, Event, Invalid, PreflightReques
 from .security import (ANONYMOUS, AuditMiddleware, BodyLimitMiddleware, ControlLease, Credentials,
                        LeaseHeld, Operator, body_limit_bytes, identity, origin_allowed,
                        require_control, require_operator, served_origin)
-from .telemetry import TelemetryHub
+from .telemetry import MAX_TELEMETRY_CLIENTS, TelemetryHub
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).parent / "static"
@@ -126,12 +126,17 @@ class EstopLane:
 def create_app(service_factory: Callable[[], BenchService], *, credentials: Credentials,
                allowed_hosts: list[str] | None = None, lease_timeout_s: float = 60.0,
                clock: Callable[[], float] = time.time,
-               limits: LimitsConfig | None = None) -> FastAPI:
+               limits: LimitsConfig | None = None,
+               max_telemetry_clients: int = MAX_TELEMETRY_CLIENTS) -> FastAPI:
     """The dashboard app. ``credentials``: the operators and their token hashes.
     ``allowed_hosts``: Host header values accepted (loopback names are always allowed).
     ``clock``: wall-clock seconds for the control lease (injected by tests).
     ``limits``: the bench config's ``[limits]``, whose ``max_profile_bytes`` sets the request
-    body limit (``web.security.body_limit_bytes``; default: the defaults')."""
+    body limit (``web.security.body_limit_bytes``; default: the defaults').
+    ``max_telemetry_clients``: ``/ws/telemetry`` connections served at once (``bench serve
+    --max-telemetry-clients``); one more is closed with 1013 (``web.telemetry``)."""
+    if max_telemetry_clients < 1:
+        raise ValueError(f"max_telemetry_clients {max_telemetry_clients}: want at least 1")
     hosts = list(dict.fromkeys([*(allowed_hosts or []), *LOOPBACK]))
 
     @contextlib.asynccontextmanager
@@ -140,7 +145,8 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
         await run_in_threadpool(service.open)
         app.state.service = service
         app.state.estop_lane = EstopLane()
-        hub = TelemetryHub(service.telemetry, poll_s=min(0.02, 0.5 / service.telemetry_rate_hz))
+        hub = TelemetryHub(service.telemetry, poll_s=min(0.02, 0.5 / service.telemetry_rate_hz),
+                           max_clients=app.state.max_telemetry_clients)
         app.state.hub = hub
         task = asyncio.create_task(hub.run(), name="telemetry-hub")
         try:
@@ -161,6 +167,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
     app.state.lease = ControlLease(lease_timeout_s, clock=clock, on_lapse=_lapse_logger(app))
     app.state.allowed_hosts = hosts
     app.state.exports = runs.export_slots()
+    app.state.max_telemetry_clients = max_telemetry_clients
     app.add_middleware(BodyLimitMiddleware,
                        max_body_bytes=body_limit_bytes(limits or LimitsConfig()))
     app.add_middleware(AuditMiddleware)  # outside the body limit: its 413s are audited
@@ -306,10 +313,12 @@ def _routes(app: FastAPI) -> None:
     @app.get("/api/status", response_model=Status, tags=["read"], openapi_extra=OPTIONAL_TOKEN)
     def status(request: Request, op: Operator | None = Depends(identity)):
         """The bench now: state, fault, poses, legs, sensors, loop, buses, history, control;
-        ``role`` and ``you`` say who this request's token belongs to."""
+        ``role`` and ``you`` say who this request's token belongs to; ``web``: this web
+        process's telemetry clients, their limit and the refusals."""
         s = svc(request)
         return {**s.status(), "role": op.role if op else "viewer", "you": op.name if op else None,
-                "control": _control_info(request), "unacknowledged": s.events.unacknowledged()}
+                "control": _control_info(request), "unacknowledged": s.events.unacknowledged(),
+                "web": request.app.state.hub.counts()}
 
     @app.post("/api/enable", response_model=CommandResult, responses=COMMAND, tags=["control"])
     def enable(request: Request, who: str = Depends(require_control)):
@@ -399,13 +408,14 @@ def _routes(app: FastAPI) -> None:
 
     @app.websocket("/ws/telemetry")
     async def telemetry(ws: WebSocket):
-        """JSON frames at the telemetry rate (≥ 10 Hz): state, poses, legs, arm, attitude."""
+        """JSON frames at the telemetry rate (≥ 10 Hz): state, poses, legs, arm, attitude.
+        At most ``max_telemetry_clients`` at once: one more is accepted and closed at once with
+        1013 (try again later), the reason naming the limit (``web.telemetry``)."""
         if not origin_allowed(ws.headers.get("origin"), ws.app.state.allowed_hosts,
                               served_origin(ws.scope)):
             await ws.close(code=1008, reason="origin not allowed")
             return
-        await ws.accept()
-        await ws.app.state.hub.serve(ws)
+        await ws.app.state.hub.serve(ws)  # accepts it, or refuses it as busy
 
 
 def _control_routes(app: FastAPI) -> None:

@@ -205,6 +205,19 @@ class LegRow(BaseModel):
     alarm: str
 
 
+class WebCounters(BaseModel):
+    """This web process's own limits now (an engine's are under ``engine``, when one serves
+    the bench): the ``/ws/telemetry`` clients served, their limit, and the refused."""
+
+    telemetry_clients: int = Field(ge=0, description="telemetry WebSockets served now")
+    max_telemetry_clients: int = Field(ge=1, description="telemetry WebSockets served at once "
+                                                         "(bench serve --max-telemetry-clients)")
+    telemetry_refused: int = Field(ge=0, description="telemetry WebSockets refused as busy "
+                                                     "(closed with 1013) since the start")
+    telemetry_stalled: int = Field(ge=0, description="telemetry clients closed because they "
+                                                     "stopped reading, since the start")
+
+
 class Status(BaseModel):
     """The bench now: state, poses, legs, sensors, loop and bus health, history, control."""
 
@@ -226,6 +239,7 @@ class Status(BaseModel):
     role: str
     control: ControlInfo
     unacknowledged: int
+    web: WebCounters
 
 
 class RunRow(BaseModel):

@@ -4,13 +4,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import shutil
 import tempfile
 import threading
+import weakref
 from pathlib import Path
+from typing import Any, Callable
 
+import anyio
+import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
-from starlette.background import BackgroundTask
+from starlette.types import Receive, Scope, Send
 
 from seabench.bench.store.catalog import Catalog
 from seabench.bench.store.exports import export_csv
@@ -35,6 +40,41 @@ MAX_EXPORTS = 4
 def export_slots() -> threading.BoundedSemaphore:
     """The app's CSV export slots (``app.state.exports``, made by ``create_app``)."""
     return threading.BoundedSemaphore(MAX_EXPORTS)
+
+
+class TempFileResponse(FileResponse):
+    """A file in a temporary folder of its own, sent, then removed with that folder however
+    the reply ends: sent in full, the client gone part-way, an error, or cancelled. Starlette
+    runs a response's ``background`` only once ``__call__`` has returned: under uvicorn (ASGI
+    2.3) it does after a client went away, but not after an error, a send that raises (a
+    server on ASGI 2.4 for a gone client) or a cancellation (the server stopping with a
+    download in flight: uvicorn waits for a client that stopped reading until a second
+    Ctrl-C, then the task is cancelled), and the folder, with its possibly large file, stayed
+    in the temp folder for good. A response never sent at all (dropped, or the process
+    exiting first) is cleaned up by its ``weakref.finalize`` (at garbage collection or exit)."""
+
+    def __init__(self, path: Path, folder: Path, **kwargs: Any):
+        super().__init__(path, **kwargs)
+        self.remove = weakref.finalize(self, shutil.rmtree, folder, ignore_errors=True)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            await _removed(self.remove)
+
+
+async def _removed(remove: Callable[[], Any]) -> None:
+    """``remove()`` in a worker thread (unlinking a large file must not hold the event loop
+    that serves the e-stop), shielded from a cancellation; a cancellation that reaches it
+    anyway (``Task.cancel``) gets it here and now. ``remove`` runs once however often it is
+    called (a ``weakref.finalize``)."""
+    try:
+        with anyio.CancelScope(shield=True):
+            await anyio.to_thread.run_sync(remove)
+    except BaseException:
+        remove()
+        raise
 
 
 def _runs_dir(request: Request) -> Path:
@@ -93,31 +133,30 @@ def get_run(run_id: str, request: Request):
 def run_csv(run_id: str, request: Request):
     """The run's samples as CSV (``seq,t_s,<channels>``, as ``bench runs export``); 503
     while ``MAX_EXPORTS`` exports are converting. The slot is held while the file is written,
-    not while it is sent: a client that never reads the reply cannot keep one."""
+    not while it is sent: a client that never reads the reply cannot keep one. The file is
+    written to a ``seabench-csv-*`` temporary folder, removed however the reply ends
+    (``TempFileResponse``)."""
     run_dir = _run_dir(request, run_id)
     slots = request.app.state.exports
     if not slots.acquire(blocking=False):
         raise HTTPException(503, f"busy: {MAX_EXPORTS} CSV exports running (at most "
                                  f"{MAX_EXPORTS} at once); try again shortly",
                             headers={"Retry-After": "5"})
-    tmp = Path(tempfile.mkdtemp(prefix="seabench-csv-"))
-    out = tmp / f"{run_dir.name}.csv"
-
-    def cleanup() -> None:
-        out.unlink(missing_ok=True)
-        tmp.rmdir()
+    tmp: Path | None = None
     try:
+        tmp = Path(tempfile.mkdtemp(prefix="seabench-csv-"))
+        out = tmp / f"{run_dir.name}.csv"
         with RunReader(run_dir) as run:
             export_csv(run, out)
+        return TempFileResponse(out, tmp, media_type="text/csv", filename=out.name)
     except BaseException as err:
-        cleanup()
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(err, RecordingError):
             raise HTTPException(404, str(err)) from None
         raise
     finally:
         slots.release()
-    return FileResponse(out, media_type="text/csv", filename=out.name,
-                        background=BackgroundTask(cleanup))
 
 
 @router.get("/api/runs/{run_id}/report", response_class=FileResponse, responses=HTML)

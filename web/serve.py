@@ -34,9 +34,13 @@ from seabench.drivers.errors import ConfigError
 from .app import create_app
 from .security import (Credentials, configured_operators, new_token, read_token,
                        token_sha256)
+from .telemetry import MAX_TELEMETRY_CLIENTS
 
 log = logging.getLogger(__name__)
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+#: on Ctrl-C, requests still being served (a download to a client that stopped reading) get
+#: this long before they are cancelled: one Ctrl-C stops the dashboard
+GRACEFUL_SHUTDOWN_S = 5
 #: an engine's start: the simulated bench connects in about 2 s; hardware may need its
 #: connect timeouts (a silent drive is reported after them)
 ENGINE_START_S = 90.0
@@ -63,6 +67,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-engine", action="store_true",
                    help="leave the engine (and any motion) running when the dashboard stops")
     p.add_argument("--telemetry-hz", type=float, default=20.0, help="WebSocket frame rate cap")
+    p.add_argument("--max-telemetry-clients", type=_at_least_one, default=MAX_TELEMETRY_CLIENTS,
+                   metavar="N", help="telemetry WebSockets served at once (default "
+                                     f"{MAX_TELEMETRY_CLIENTS}); one more is closed with 1013, "
+                                     "try again later")
     p.add_argument("--lease-timeout", type=float, default=None,
                    help="seconds of inactivity after which the control lease lapses "
                         "(default: security.lease_timeout_s of the config, 60)")
@@ -108,7 +116,7 @@ def main_serve(argv: list[str]) -> int:
     try:
         app = create_app(lambda: service, credentials=credentials, allowed_hosts=hosts,
                          lease_timeout_s=args.lease_timeout or cfg.security.lease_timeout_s,
-                         limits=cfg.limits)
+                         limits=cfg.limits, max_telemetry_clients=args.max_telemetry_clients)
         shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         print(f"seabench dashboard: http://{shown}:{port}/  "
               f"({'simulated' if engine.info.simulated else 'hardware'} bench)")
@@ -118,7 +126,8 @@ def main_serve(argv: list[str]) -> int:
                   f"{shown_token}")
         print(f"operators: {credentials.describe()}", flush=True)
         printer.start()
-        config = uvicorn.Config(app, log_level="warning", ws_ping_interval=20, lifespan="on")
+        config = uvicorn.Config(app, log_level="warning", ws_ping_interval=20, lifespan="on",
+                                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
         uvicorn.Server(config).run(sockets=[sock])
     finally:
         printer.stop()
@@ -127,6 +136,17 @@ def main_serve(argv: list[str]) -> int:
         if not args.keep_engine:
             engine.stop()  # only an engine this command started; servos off
     return 0
+
+
+def _at_least_one(text: str) -> int:
+    """An argparse ``type``: a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: want at least 1")
+    return value
 
 
 def _terminated(signum: int, frame: object) -> None:

@@ -381,7 +381,12 @@ function onFrame(f) {
 function connect() {
   const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws/telemetry");
   ws.onmessage = (ev) => onFrame(JSON.parse(ev.data));
-  ws.onclose = () => { setState("unknown", "telemetry disconnected: reconnecting…"); setTimeout(connect, 1000); };
+  ws.onclose = (ev) => {
+    // 1013: the server serves as many telemetry clients as it allows; say so, and ask less often
+    const busy = ev.code === 1013;
+    setState("unknown", busy ? `telemetry ${ev.reason || "busy"}: retrying in 5 s` : "telemetry disconnected: reconnecting…");
+    setTimeout(connect, busy ? 5000 : 1000);
+  };
 }
 
 function setState(state, fault) {
