@@ -37,7 +37,7 @@ from starlette.websockets import WebSocket
 from helpers.served import stop_serve, token_file, until_up
 from seabench.bench.engine.service_views import LatestValue
 from seabench.bench.store.recording import Recorder
-from seabench.web.serve import GRACEFUL_SHUTDOWN_S, parser
+from seabench.web.serve import GRACEFUL_SHUTDOWN_S, parser, rotated_log
 from seabench.web.telemetry import REFUSAL_LOG_PERIOD_S, TRY_AGAIN_LATER, TelemetryHub
 
 REPO = Path(__file__).resolve().parents[1]
@@ -379,3 +379,16 @@ def test_csv_temp_folder_is_removed_when_the_dashboard_stops_mid_download(tmp_pa
         finally:
             sock.close()
         assert _csv_folders(served.tmpdir) == [], "".join(served.lines[-20:])
+
+
+# -- the engine's log ---------------------------------------------------------------------------
+def test_an_engine_log_past_its_limit_is_set_aside_at_the_next_start(tmp_path):
+    log = tmp_path / "engine.log"
+    assert rotated_log(log, 100) == log and not log.exists()       # none yet: nothing to do
+    log.write_bytes(b"a" * 100)
+    rotated_log(log, 100)
+    assert log.read_bytes() == b"a" * 100                          # at the limit: kept
+    log.write_bytes(b"b" * 101)
+    (tmp_path / "engine.log.1").write_bytes(b"older")
+    rotated_log(log, 100)
+    assert not log.exists() and (tmp_path / "engine.log.1").read_bytes() == b"b" * 101

@@ -176,7 +176,7 @@ class EngineProcess:
                                   "attach a --sim dashboard to it", field="bench serve")
             return cls(info, None)
         Path(runs_dir).mkdir(parents=True, exist_ok=True)
-        log_path = Path(runs_dir) / "engine.log"
+        log_path = rotated_log(Path(runs_dir) / "engine.log")
         cmd = [sys.executable, "-m", "seabench.bench.cli.main", "engine",
                "--runs-dir", str(runs_dir), "--telemetry-hz", f"{telemetry_rate_hz:g}"]
         cmd += ["--sim"] if sim else []
@@ -209,6 +209,23 @@ class EngineProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(5)
+
+
+#: an engine's log (its stdout and stderr, appended across starts) is set aside at a start
+#: once it has grown past this; one such earlier log is kept (``engine.log.1``)
+ENGINE_LOG_MAX_BYTES = 10_000_000
+
+
+def rotated_log(path: Path, max_bytes: int = ENGINE_LOG_MAX_BYTES) -> Path:
+    """``path``, first moved to ``path.1`` (replacing it) when it holds more than
+    ``max_bytes``: the engine writes its stdout and stderr there for as long as it runs, and
+    starts append, so without this the log of a bench served for months had no bound."""
+    try:
+        if path.stat().st_size > max_bytes:
+            path.replace(path.with_name(path.name + ".1"))
+    except FileNotFoundError:
+        pass
+    return path
 
 
 def _engine_failure(log_path: Path) -> str:
