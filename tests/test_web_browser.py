@@ -308,3 +308,33 @@ def test_operator_flow_at_each_viewport(server, browser, width, height):
         _check_layout(page, width, height)
     finally:
         _close(page)  # logged out: the next viewport's operator can take control
+
+
+def test_a_tab_over_the_telemetry_limit_says_busy_and_connects_once_a_slot_frees(
+        browser, tmp_path_factory):
+    """``bench serve --max-telemetry-clients 1``: a second tab is told the server is busy (the
+    1013 close's reason) and retries; when the first tab closes, the second gets telemetry."""
+    from helpers.served import start_serve, stop_serve, token_file
+    runs = tmp_path_factory.mktemp("runs-one-client")
+    proc, url = start_serve(runs, token_file(runs, TOKEN), "--max-telemetry-clients", "1")
+    first = browser.new_page()
+    second = browser.new_page()
+    try:
+        first.goto(url)
+        expect(first.locator("#state-badge")).not_to_have_attribute("data-state", "unknown",
+                                                                     timeout=30_000)
+        expect(first.locator("#telemetry-note")).to_be_hidden()
+        second.goto(url)
+        note = second.locator("#telemetry-note")
+        expect(note).to_have_text(
+            "telemetry busy: 1 telemetry clients connected (at most 1): retrying in 5 s",
+            timeout=30_000)
+        time.sleep(2.5)  # past two status polls (every second): the note stays
+        expect(note).to_be_visible()
+        first.close()
+        expect(note).to_be_hidden(timeout=30_000)  # the retry 5 s later got the slot
+    finally:
+        for page in (first, second):
+            if not page.is_closed():
+                page.close()
+        stop_serve(proc)

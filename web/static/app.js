@@ -380,11 +380,17 @@ function onFrame(f) {
 
 function connect() {
   const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws/telemetry");
-  ws.onmessage = (ev) => onFrame(JSON.parse(ev.data));
+  const note = $("#telemetry-note");
+  // hidden at the first frame, not at open: a refused connection is opened, then closed
+  ws.onmessage = (ev) => { note.hidden = true; onFrame(JSON.parse(ev.data)); };
   ws.onclose = (ev) => {
-    // 1013: the server serves as many telemetry clients as it allows; say so, and ask less often
+    // 1013: the server serves as many telemetry clients as it allows; say so (in a line of its
+    // own: the status poll rewrites the state and fault lines), and ask less often
     const busy = ev.code === 1013;
-    setState("unknown", busy ? `telemetry ${ev.reason || "busy"}: retrying in 5 s` : "telemetry disconnected: reconnecting…");
+    const text = busy ? `telemetry ${ev.reason || "busy"}: retrying in 5 s` : "telemetry disconnected: reconnecting…";
+    note.textContent = text;
+    note.hidden = false;
+    setState("unknown", text);
     setTimeout(connect, busy ? 5000 : 1000);
   };
 }
