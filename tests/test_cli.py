@@ -330,6 +330,28 @@ def test_throughput_figures_carry_the_interpreter():
     assert lib in ("static", "unknown") or ("libpython" in lib and os.path.exists(lib)), lib
 
 
+def test_perf_sim_measures_both_plants_in_each_round(capsys):
+    """``bench perf sim --rounds 2``: both plants in each round, their order alternating; the
+    figures are the median round's, every round's speed-up beside them (plumbing, not speed)."""
+    from seabench.bench.perf.tracking import main_sim
+
+    assert main_sim(["--rounds", "2", "--duration", "12", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [sorted(r) for r in out["rounds"]] == [["dynamic", "dynamic_over_ideal", "ideal"]] * 2
+    for name in ("dynamic", "ideal"):
+        speedups = out["plants"][name]["speedups"]
+        assert speedups == [r[name] for r in out["rounds"]] and min(speedups) > 0
+        assert out["plants"][name]["speedup"] == min(speedups)  # two: the lower middle
+        assert set(out["plants"][name]["virtual"]) == {"slight", "moderate", "rough"}
+    ratios = [r["dynamic"] / r["ideal"] for r in out["rounds"]]
+    assert [r["dynamic_over_ideal"] for r in out["rounds"]] == pytest.approx(ratios)
+    assert out["dynamic_over_ideal"] == pytest.approx(sum(ratios) / 2)
+    assert out["speedup"] == out["plants"][out["plant"]]["speedup"]
+    with pytest.raises(SystemExit) as exited:
+        main_sim(["--rounds", "0"])
+    assert exited.value.code == 2 and "--rounds: wants at least 1 (got 0)" in capsys.readouterr().err
+
+
 # -- bad input: one line, exit 2, never a traceback ---------------------------------------------
 SIM_TOML = (ROOT / "config" / "bench.sim.toml").read_text()
 

@@ -238,14 +238,27 @@ def markdown_table(table: dict[str, dict[str, dict]], columns: list[str]) -> str
     return "\n".join(lines)
 
 
+def _median_round(rounds: list[dict[str, dict]], name: str) -> dict[str, Any]:
+    """Plant ``name``'s figures of its median round by speed-up (the lower middle of an even
+    count), with every round's speed-up beside them (``speedups``)."""
+    ranked = sorted(rounds, key=lambda r: r[name]["speedup"])
+    return {**ranked[(len(ranked) - 1) // 2][name],
+            "speedups": [r[name]["speedup"] for r in rounds]}
+
+
 def main_sim(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bench perf sim")
     p.add_argument("--config")
     p.add_argument("--duration", type=float, default=60.0, help="seconds per sea state")
     p.add_argument("--compare-pty", metavar="STATE", nargs="?", const="moderate",
                    help="also play STATE in real time on the pty link and compare")
+    p.add_argument("--rounds", type=int, default=3, help=(
+        "rounds of both plants, their order alternating (default 3): this host's speed moves "
+        "by up to 2x from one minute to the next, so each round's ratio is of the same minute"))
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
+    if args.rounds < 1:
+        p.error(f"--rounds: wants at least 1 (got {args.rounds})")
     cfg = load_config(args.config)
     extra = {"duration_s": args.duration}
     host = interpreter()
@@ -255,20 +268,30 @@ def main_sim(argv: list[str]) -> int:
     clock.run(_play_states(cfg, [STATES[0]], cfg.loop.controller, {"duration_s": WARMUP_S}),
               virtual=True)
     warmup_wall_s = time.perf_counter() - w0
-    # both plants, one after the other on the same host minute; the configured one first
-    plants = {cfg.sim.plant: None, **{name: None for name in PLANTS}}
-    for name in plants:
-        plant_cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"plant": name})})
-        w0 = time.perf_counter()
-        virtual = clock.run(_play_states(plant_cfg, STATES, cfg.loop.controller, extra),
-                            virtual=True)
-        wall = time.perf_counter() - w0
-        played = sum(v["virtual_s"] for v in virtual.values())
-        plays_wall = sum(v["wall_s"] for v in virtual.values())
-        plants[name] = {"virtual": virtual, "played_s": played, "wall_s": wall,
-                        "speedup": played / wall, "plays_wall_s": plays_wall,
-                        "plays_speedup": played / plays_wall}
+    # both plants in each round, one after the other on the same host minute: the configured
+    # one first in the first round, the order alternating after it
+    names = list(dict.fromkeys([cfg.sim.plant, *PLANTS]))
+    rounds: list[dict[str, dict]] = []
+    for k in range(args.rounds):
+        one: dict[str, dict] = {}
+        for name in (names if k % 2 == 0 else names[::-1]):
+            plant_cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"plant": name})})
+            w0 = time.perf_counter()
+            virtual = clock.run(_play_states(plant_cfg, STATES, cfg.loop.controller, extra),
+                                virtual=True)
+            wall = time.perf_counter() - w0
+            played = sum(v["virtual_s"] for v in virtual.values())
+            plays_wall = sum(v["wall_s"] for v in virtual.values())
+            one[name] = {"virtual": virtual, "played_s": played, "wall_s": wall,
+                         "speedup": played / wall, "plays_wall_s": plays_wall,
+                         "plays_speedup": played / plays_wall}
+        rounds.append(one)
+    plants = {name: _median_round(rounds, name) for name in names}
+    ratios = [r["dynamic"]["speedup"] / r["ideal"]["speedup"] for r in rounds]
     out: dict[str, Any] = {**plants[cfg.sim.plant], "plant": cfg.sim.plant, "plants": plants,
+                           "rounds": [{name: r[name]["speedup"] for name in names}
+                                      | {"dynamic_over_ideal": q} for r, q in zip(rounds, ratios)],
+                           "dynamic_over_ideal": float(np.median(ratios)),
                            "warmup_s": WARMUP_S, "warmup_wall_s": warmup_wall_s, "host": host}
     virtual = out["virtual"]
     if args.compare_pty:
@@ -287,15 +310,19 @@ def main_sim(argv: list[str]) -> int:
         return 0
     print(f"warm-up (untimed): {WARMUP_S:g} s of {STATES[0]} on plant {cfg.sim.plant!r} in "
           f"{warmup_wall_s:.2f} s wall, the process's imports and first calls included")
+    for k, r in enumerate(out["rounds"], start=1):
+        print(f"round {k}: " + ", ".join(f"{name} {r[name]:.1f}x" for name in names)
+              + f"; dynamic / ideal {r['dynamic_over_ideal']:.2f}")
     for plant, res in plants.items():
-        print(f"full stack, in-process link, wire timing on, plant {plant!r}: "
-              f"{res['played_s']:.1f} s of sea states in {res['wall_s']:.1f} s wall = "
-              f"{res['speedup']:.1f}x real time (target >= 20x; the plays alone "
-              f"{res['plays_speedup']:.1f}x, without the session's set-up and parking)")
+        print(f"full stack, in-process link, wire timing on, plant {plant!r}, the median of "
+              f"{args.rounds} round(s): {res['played_s']:.1f} s of sea states in "
+              f"{res['wall_s']:.1f} s wall = {res['speedup']:.1f}x real time (target >= 20x; "
+              f"the plays alone {res['plays_speedup']:.1f}x, without the session's set-up and "
+              f"parking; the rounds {', '.join(f'{x:.1f}' for x in res['speedups'])})")
         for name, s in res["virtual"].items():
             print(f"  {name:9} {s['virtual_s']:6.1f} s in {s['wall_s']:5.2f} s "
                   f"({s['virtual_s'] / s['wall_s']:.1f}x)")
-    print(f"dynamic / ideal: {plants['dynamic']['speedup'] / plants['ideal']['speedup']:.2f}")
+    print(f"dynamic / ideal, the median of the rounds' ratios: {out['dynamic_over_ideal']:.2f}")
     print(f"host: Python {host['python']} ({host['executable']}, libpython {host['libpython']})")
     if args.compare_pty:
         v, r = virtual[args.compare_pty], out["pty"][args.compare_pty]
