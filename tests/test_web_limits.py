@@ -35,10 +35,10 @@ from starlette.routing import WebSocketRoute
 from starlette.websockets import WebSocket
 
 from helpers.served import stop_serve, token_file, until_up
-from seabench.bench.engine.service_views import LatestValue
+from seabench.bench.engine.service_views import REFUSAL_LOG_PERIOD_S, LatestValue
 from seabench.bench.store.recording import Recorder
 from seabench.web.serve import GRACEFUL_SHUTDOWN_S, parser, rotated_log
-from seabench.web.telemetry import REFUSAL_LOG_PERIOD_S, TRY_AGAIN_LATER, TelemetryHub
+from seabench.web.telemetry import TRY_AGAIN_LATER, TelemetryHub
 
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "limits-test-token"

@@ -10,7 +10,7 @@ Telemetry needs no token, and every client is a task and a mailbox on the event 
 also serves the e-stop: the hub serves at most ``max_clients`` at once (``bench serve
 --max-telemetry-clients``, default ``MAX_TELEMETRY_CLIENTS``). One more is accepted and closed
 at once with 1013 (try again later), the reason naming the limit; refusals are counted
-(``/api/status`` ``web``) and logged at most every ``REFUSAL_LOG_PERIOD_S``. A client's slot
+(``/api/status`` ``web``) and logged rarely (``bench.engine.service_views.RefusalCount``). A client's slot
 is given back however its connection ends: closed by the client, a client that stopped
 reading (a frame not sent within ``send_timeout_s``), or an error.
 """
@@ -20,17 +20,16 @@ import asyncio
 import contextlib
 import json
 import logging
-import time
 from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
+
+from seabench.bench.engine.service_views import RefusalCount
 
 log = logging.getLogger(__name__)
 #: telemetry WebSockets served at once: beyond them a flood of connections (no token needed)
 #: would load the event loop that also serves the e-stop
 MAX_TELEMETRY_CLIENTS = 32
-#: a refusal is logged at most this often (with the count since the last), not once per flood
-REFUSAL_LOG_PERIOD_S = 5.0
 #: a frame the socket does not take within this is a client that stopped reading (its TCP
 #: buffers are full): it is closed, and its slot given back
 SEND_TIMEOUT_S = 10.0
@@ -78,10 +77,12 @@ class TelemetryHub:
         self.send_timeout_s = send_timeout_s
         self.clients: set[Mailbox] = set()
         self.frames = 0
-        self.refused = 0   # connections refused as busy (closed with 1013), since the start
+        self.refusals = RefusalCount()  # refused as busy (closed with 1013), since the start
         self.stalled = 0   # clients closed because they stopped reading, since the start
-        self._refusals_logged = 0
-        self._refusal_logged_s = float("-inf")
+
+    @property
+    def refused(self) -> int:
+        return self.refusals.count
 
     def counts(self) -> dict[str, int]:
         """Clients served now, the limit, and the refusals since the start (``/api/status``)."""
@@ -137,18 +138,15 @@ class TelemetryHub:
 
     async def _refuse(self, ws: WebSocket) -> None:
         """Accept and close at once with 1013 (try again later) naming the limit; counted, and
-        logged at most every REFUSAL_LOG_PERIOD_S. Holds no slot, no mailbox and no task."""
-        self.refused += 1
+        logged rarely (``RefusalCount``). Holds no slot, no mailbox and no task."""
         served = len(self.clients)
-        now_s = time.monotonic()
-        if now_s - self._refusal_logged_s >= REFUSAL_LOG_PERIOD_S:
+        since = self.refusals.add()
+        if since is not None:
             host = ws.client.host if ws.client else "?"
             log.warning("telemetry busy: refused a WebSocket from %s; %d refused since the last "
                         "such line, %d since start; %d clients connected, at most %d (bench "
-                        "serve --max-telemetry-clients)", host,
-                        self.refused - self._refusals_logged, self.refused, served,
+                        "serve --max-telemetry-clients)", host, since, self.refused, served,
                         self.max_clients)
-            self._refusals_logged, self._refusal_logged_s = self.refused, now_s
         try:
             await ws.accept()
             await ws.close(code=TRY_AGAIN_LATER, reason=f"busy: {served} telemetry clients "

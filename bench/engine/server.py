@@ -41,7 +41,7 @@ from .protocol import (MAX_CLIENTS, MAX_MESSAGE_BYTES, EngineError, EngineInfo, 
                        decode, encode, error_payload, read_runtime_file, socket_path,
                        write_runtime_file)
 from .service import BenchService
-from .service_views import EventLog
+from .service_views import EventLog, RefusalCount
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +57,6 @@ DASHBOARD_EVENTS = {"control", "refused", "estop"}
 #: slot); the cap and the deadline keep a flood of them from costing more than a few sockets
 OVER_LIMIT_MAX = 8
 OVER_LIMIT_READ_S = 2.0
-#: a refusal is logged at most this often (with the count since the last), not once per flood
-REFUSAL_LOG_PERIOD_S = 5.0
 
 
 def _client_of(hello_args: dict) -> dict[str, str]:
@@ -77,10 +75,8 @@ class Engine:
         self._control: dict[int, str] = {}  # connection id -> lease holder it reported
         self._next_conn = 0
         self.over_limit = 0          # connections beyond MAX_CLIENTS being read now
-        self.refused = 0             # connections refused as busy, since the engine started
+        self.refusals = RefusalCount()  # connections refused as busy, since the engine started
         self.over_limit_estops = 0   # e-stops served beyond MAX_CLIENTS
-        self._refusals_logged = 0
-        self._refusal_logged_s = float("-inf")
         self._pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="engine-cmd")
         self._estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="engine-estop")
         self._server: asyncio.AbstractServer | None = None
@@ -216,18 +212,15 @@ class Engine:
 
     def _refuse(self, writer: asyncio.StreamWriter, why: str) -> None:
         """The busy error (id null: the client closes after it), counted and logged."""
-        self.refused += 1
         writer.write(encode({"id": None, "ok": False, "error": {
             "type": "EngineError",
             "message": f"engine busy: {self.clients} clients connected (at most {MAX_CLIENTS}; "
                        f"beyond that only an e-stop is served)"}}))
-        now_s = time.monotonic()
-        if now_s - self._refusal_logged_s >= REFUSAL_LOG_PERIOD_S:
+        since = self.refusals.add()
+        if since is not None:
             log.warning("engine busy: refused a connection (%s); %d refused since the last such "
                         "line, %d since start; %d clients connected, at most %d", why,
-                        self.refused - self._refusals_logged, self.refused, self.clients,
-                        MAX_CLIENTS)
-            self._refusals_logged, self._refusal_logged_s = self.refused, now_s
+                        since, self.refusals.count, self.clients, MAX_CLIENTS)
 
     async def _reply(self, mid: Any, cmd: Any, args: dict, client: dict, conn: int) -> dict:
         try:
@@ -318,7 +311,7 @@ class Engine:
     def info(self) -> dict[str, Any]:
         s = self.service
         return {"pid": os.getpid(), "socket": self.socket, "clients": self.clients,
-                "max_clients": MAX_CLIENTS, "refused": self.refused,
+                "max_clients": MAX_CLIENTS, "refused": self.refusals.count,
                 "over_limit_estops": self.over_limit_estops,
                 "control_holder": self.control_holder(), "runs_dir": str(s.runs_dir),
                 "campaigns_dir": str(s.campaigns_dir), "simulated": bool(s.sim or s.cfg.simulated),

@@ -1,7 +1,7 @@
 """Display and bookkeeping helpers of the bench service (``bench.engine.service``).
 
 ``LatestValue`` is the telemetry slot and ``EventLog`` the operator's log of commands, state
-changes and faults; ``ArmDisplay`` and the functions here turn the runtime's readings into the
+changes and faults; ``RefusalCount`` counts what a limit refused, logged rarely; ``ArmDisplay`` and the functions here turn the runtime's readings into the
 rounded, JSON-ready values of a telemetry frame or a status.
 """
 from __future__ import annotations
@@ -41,6 +41,32 @@ class LatestValue:
         """(sequence number, value); seq 0 means nothing published yet."""
         with self._lock:
             return self._seq, self._value
+
+
+#: a limit's refusals are logged at most this often (with the count since the last line)
+REFUSAL_LOG_PERIOD_S = 5.0
+
+
+class RefusalCount:
+    """Refusals by a limit (the engine's clients, the dashboard's telemetry WebSockets),
+    counted since the start; ``add`` says when a log line is due, at most every ``period_s``,
+    so that a flood of refusals is a line per period, not one per refusal."""
+
+    def __init__(self, period_s: float = REFUSAL_LOG_PERIOD_S) -> None:
+        self.period_s = period_s
+        self.count = 0
+        self._logged = 0
+        self._logged_s = float("-inf")
+
+    def add(self) -> int | None:
+        """Count one refusal; when a line is due, the refusals since the last one (this one
+        included), else None."""
+        self.count += 1
+        now_s = time.monotonic()
+        if now_s - self._logged_s < self.period_s:
+            return None
+        since, self._logged, self._logged_s = self.count - self._logged, self.count, now_s
+        return since
 
 
 class EventLog:
