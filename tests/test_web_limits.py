@@ -392,3 +392,22 @@ def test_an_engine_log_past_its_limit_is_set_aside_at_the_next_start(tmp_path):
     (tmp_path / "engine.log.1").write_bytes(b"older")
     rotated_log(log, 100)
     assert not log.exists() and (tmp_path / "engine.log.1").read_bytes() == b"b" * 101
+
+
+def test_perf_web_serves_more_clients_than_the_dashboards_default_cap(capsys):
+    """``bench perf web --clients 33``: its own dashboard serves every client (it passes
+    ``--max-telemetry-clients``); with the default cap of 32 the 33rd was closed with 1013 and
+    the benchmark died on it. Each client gets frames; the figures are not asserted."""
+    from seabench.bench.perf.web import main_perf_web
+    from seabench.web.telemetry import MAX_TELEMETRY_CLIENTS
+
+    clients = MAX_TELEMETRY_CLIENTS + 1
+    main_perf_web(["--clients", str(clients), "--duration", "2", "--poll-s", "5", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    rates = out["clients"]["frames_per_s"]
+    assert out["n_clients"] == clients and len(rates) == clients and min(rates) > 0, rates
+    for bad, why in ((["--clients", "-1"], "--clients: wants 0 or more (got -1)"),
+                     (["--duration", "0"], "--duration: wants more than 0 s (got 0)")):
+        with pytest.raises(SystemExit) as exited:
+            main_perf_web(bad)
+        assert exited.value.code == 2 and why in capsys.readouterr().err

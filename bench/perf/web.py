@@ -35,13 +35,16 @@ class Dashboard:
     """``bench serve --sim`` as a subprocess, holding the control lease; ``url`` once it has
     printed it. The token goes in a 0600 file, never on the command line."""
 
-    def __init__(self, config: str | None, runs_dir: str):
+    def __init__(self, config: str | None, runs_dir: str, clients: int = 0):
         token_file = Path(runs_dir) / "perf-web.token"
         token_file.parent.mkdir(parents=True, exist_ok=True)
         token_file.write_text(TOKEN + "\n", encoding="utf-8")
         token_file.chmod(0o600)
         cmd = [sys.executable, "-m", "seabench.bench.cli.main", "serve", "--sim", "--port", "0",
-               "--token-file", str(token_file), "--runs-dir", runs_dir] + (
+               "--token-file", str(token_file), "--runs-dir", runs_dir,
+               # every client of the benchmark served: the dashboard's own cap (32) would
+               # close the ones past it, and a tab beside the benchmark would skew it anyway
+               "--max-telemetry-clients", str(max(1, clients))] + (
                    ["--config", config] if config else [])
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True)
@@ -163,8 +166,12 @@ def main_perf_web(argv: list[str]) -> int:
     p.add_argument("--config", help="bench TOML (default: config/bench.sim.toml)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
+    if args.clients < 0:
+        p.error(f"--clients: wants 0 or more (got {args.clients})")
+    if not args.duration > 0:
+        p.error(f"--duration: wants more than 0 s (got {args.duration:g})")
     with tempfile.TemporaryDirectory(prefix="perf-web-runs-") as runs:
-        dash = Dashboard(args.config, runs)
+        dash = Dashboard(args.config, runs, clients=args.clients)
         try:
             dash.request("POST", "/api/enable")
             base = _play(dash, args.duration, 0, args.poll_s)
