@@ -479,6 +479,7 @@ def _play_short(c: TestClient, lease: str) -> str:
 def test_csv_exports_at_once_are_bounded_with_a_503_naming_the_bound(client):
     run_id = _a_run(client)
     slots = client.app.state.exports  # as if MAX_EXPORTS long exports were converting
+    refused_before = client.get("/api/status").json()["web"]["csv_exports_refused"]
     taken = 0
     while slots.acquire(blocking=False):
         taken += 1
@@ -487,6 +488,10 @@ def test_csv_exports_at_once_are_bounded_with_a_503_naming_the_bound(client):
         assert r.status_code == 503 and r.headers["retry-after"]
         assert r.json()["detail"] == (f"busy: {taken} CSV exports running (at most {taken} at "
                                       "once); try again shortly")
+        assert client.get(f"/api/runs/{run_id}/csv").status_code == 503
+        # counted in the status, where an operator sees a dashboard refusing exports
+        assert client.get("/api/status").json()["web"]["csv_exports_refused"] == \
+            refused_before + 2
     finally:
         for _ in range(taken):
             slots.release()
@@ -523,6 +528,7 @@ def test_a_body_without_an_operator_token_is_capped_small(client):
 
 def test_an_operators_body_over_the_limit_is_413_and_a_streamed_one_is_cut_off(client):
     first = _last_id(client)
+    refused_before = client.get("/api/status").json()["web"]["bodies_refused"]
     over = b'{"profile_csv": "' + b"a" * LIMIT + b'"}'
     r = client.post("/api/preflight", content=over,
                     headers=auth("alice", **{"Content-Type": "application/json"}))
@@ -539,6 +545,7 @@ def test_an_operators_body_over_the_limit_is_413_and_a_streamed_one_is_cut_off(c
     refused = [e for e in _events_since(client, first) if e["kind"] == "refused"]
     assert [e["who"] for e in refused] == ["anonymous", "anonymous"]  # no token was looked at
     assert all("POST /api/preflight refused (413)" in e["text"] for e in refused)
+    assert client.get("/api/status").json()["web"]["bodies_refused"] == refused_before + 2
 
 
 def test_a_motion_that_outgrows_the_engine_message_is_413_naming_that_limit(client):

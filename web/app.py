@@ -48,7 +48,7 @@ from .models import (CommandResult, ControlInfo, Event, Invalid, PreflightReques
                      Problem, StartRequest, Status, TelemetryFrame, finite_or_text)
 from .security import (ANONYMOUS, AuditMiddleware, BodyLimitMiddleware, ControlLease, Credentials,
                        LeaseHeld, Operator, body_limit_bytes, identity, origin_allowed,
-                       require_control, require_operator, served_origin)
+                       WebRefusals, require_control, require_operator, served_origin)
 from .telemetry import MAX_TELEMETRY_CLIENTS, TelemetryHub
 
 log = logging.getLogger(__name__)
@@ -167,6 +167,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
     app.state.lease = ControlLease(lease_timeout_s, clock=clock, on_lapse=_lapse_logger(app))
     app.state.allowed_hosts = hosts
     app.state.exports = runs.export_slots()
+    app.state.refusals = WebRefusals()
     app.state.max_telemetry_clients = max_telemetry_clients
     app.add_middleware(BodyLimitMiddleware,
                        max_body_bytes=body_limit_bytes(limits or LimitsConfig()))
@@ -314,11 +315,11 @@ def _routes(app: FastAPI) -> None:
     def status(request: Request, op: Operator | None = Depends(identity)):
         """The bench now: state, fault, poses, legs, sensors, loop, buses, history, control;
         ``role`` and ``you`` say who this request's token belongs to; ``web``: this web
-        process's telemetry clients, their limit and the refusals."""
+        process's telemetry clients, their limit and the refusals by its own limits."""
         s = svc(request)
         return {**s.status(), "role": op.role if op else "viewer", "you": op.name if op else None,
                 "control": _control_info(request), "unacknowledged": s.events.unacknowledged(),
-                "web": request.app.state.hub.counts()}
+                "web": {**request.app.state.hub.counts(), **request.app.state.refusals.counts()}}
 
     @app.post("/api/enable", response_model=CommandResult, responses=COMMAND, tags=["control"])
     def enable(request: Request, who: str = Depends(require_control)):

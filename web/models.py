@@ -207,7 +207,8 @@ class LegRow(BaseModel):
 
 class WebCounters(BaseModel):
     """This web process's own limits now (an engine's are under ``engine``, when one serves
-    the bench): the ``/ws/telemetry`` clients served, their limit, and the refused."""
+    the bench): the ``/ws/telemetry`` clients served, their limit, and what each limit
+    refused since the start."""
 
     telemetry_clients: int = Field(ge=0, description="telemetry WebSockets served now")
     max_telemetry_clients: int = Field(ge=1, description="telemetry WebSockets served at once "
@@ -216,6 +217,10 @@ class WebCounters(BaseModel):
                                                      "(closed with 1013) since the start")
     telemetry_stalled: int = Field(ge=0, description="telemetry clients closed because they "
                                                      "stopped reading, since the start")
+    csv_exports_refused: int = Field(ge=0, description="CSV exports refused as busy (503: "
+                                                       "too many at once), since the start")
+    bodies_refused: int = Field(ge=0, description="request bodies refused as over their limit "
+                                                  "(413), since the start")
 
 
 class Status(BaseModel):

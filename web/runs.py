@@ -139,6 +139,10 @@ def run_csv(run_id: str, request: Request):
     run_dir = _run_dir(request, run_id)
     slots = request.app.state.exports
     if not slots.acquire(blocking=False):
+        refusals = request.app.state.refusals
+        refusals.refused(refusals.csv_busy, f"CSV exports as busy (at most {MAX_EXPORTS} at "
+                                            f"once, 503)", request.client.host
+                         if request.client else "?")
         raise HTTPException(503, f"busy: {MAX_EXPORTS} CSV exports running (at most "
                                  f"{MAX_EXPORTS} at once); try again shortly",
                             headers={"Retry-After": "5"})

@@ -75,6 +75,7 @@ from pydantic import ValidationError
 
 from seabench.bench.config import LimitsConfig, OperatorConfig, SecurityConfig
 from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES
+from seabench.bench.engine.service_views import RefusalCount
 from seabench.drivers.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -393,6 +394,35 @@ class BodyTooLarge(Exception):
     """Raised from ``receive`` once a streamed body passes its limit (answered 413)."""
 
 
+class WebRefusals:
+    """What this web process refused by its own limits since the start (``/api/status``
+    ``web``): CSV exports refused as busy (503) and request bodies over their limit (413).
+    Each kind is logged at most every ``REFUSAL_LOG_PERIOD_S`` with the count since its last
+    line (``RefusalCount``). Thread-safe: CSV exports are answered from worker threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.csv_busy = RefusalCount()
+        self.body_too_large = RefusalCount()
+
+    def refused(self, kind: RefusalCount, what: str, client: str) -> None:
+        with self._lock:
+            since = kind.add()
+            total = kind.count
+        if since is not None:
+            log.warning("refused %d %s since the last line (the last from %s; %d since the "
+                        "start)", since, what, client, total)
+
+    def counts(self) -> dict[str, int]:
+        return {"csv_exports_refused": self.csv_busy.count,
+                "bodies_refused": self.body_too_large.count}
+
+
+def _client(scope) -> str:
+    host = (scope.get("client") or ("?",))[0]
+    return str(host)
+
+
 class BodyLimitMiddleware:
     """Caps every request body before anything parses it (pure ASGI, so nothing upstream has
     buffered it): a ``Content-Length`` over the limit is refused at once, unread; a streamed
@@ -424,7 +454,10 @@ class BodyLimitMiddleware:
             length = int(_header(scope, b"content-length") or 0)
         except ValueError:
             length = 0  # h11 refuses a malformed length before we see it
+        refusals: WebRefusals = scope["app"].state.refusals
+        what = f"request bodies over {which} ({limit} bytes, 413)"
         if length > limit:
+            refusals.refused(refusals.body_too_large, what, _client(scope))
             await _send_json(send, 413, {"detail": f"request body of {length} bytes exceeds "
                                                    f"{which}: {limit} bytes",
                                          "limit_bytes": limit}, close=True)
@@ -450,6 +483,7 @@ class BodyLimitMiddleware:
         except BodyTooLarge:
             pass
         if seen["over"] and not seen["started"]:
+            refusals.refused(refusals.body_too_large, what, _client(scope))
             await _send_json(send, 413, {"detail": f"request body exceeds {which}: {limit} "
                                                    f"bytes (stopped reading after "
                                                    f"{seen['bytes']})", "limit_bytes": limit},
