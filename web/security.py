@@ -397,30 +397,27 @@ class BodyTooLarge(Exception):
 class WebRefusals:
     """What this web process refused by its own limits since the start (``/api/status``
     ``web``): CSV exports refused as busy (503) and request bodies over their limit (413).
-    Each kind is logged at most every ``REFUSAL_LOG_PERIOD_S`` with the count since its last
-    line (``RefusalCount``). Thread-safe: CSV exports are answered from worker threads."""
+    A CSV refusal is logged at most every ``REFUSAL_LOG_PERIOD_S`` with the count since the
+    last line (``RefusalCount``); a 413 is only counted here, as the audit already logs each
+    one. Thread-safe: CSV exports are answered from worker threads."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.csv_busy = RefusalCount()
         self.body_too_large = RefusalCount()
 
-    def refused(self, kind: RefusalCount, what: str, client: str) -> None:
+    def refused(self, kind: RefusalCount, what: str | None = None, client: str = "?") -> None:
+        """Count one refusal of ``kind``; log it (rarely) when ``what`` names it."""
         with self._lock:
             since = kind.add()
             total = kind.count
-        if since is not None:
+        if since is not None and what is not None:
             log.warning("refused %d %s since the last line (the last from %s; %d since the "
                         "start)", since, what, client, total)
 
     def counts(self) -> dict[str, int]:
         return {"csv_exports_refused": self.csv_busy.count,
                 "bodies_refused": self.body_too_large.count}
-
-
-def _client(scope) -> str:
-    host = (scope.get("client") or ("?",))[0]
-    return str(host)
 
 
 class BodyLimitMiddleware:
@@ -455,9 +452,8 @@ class BodyLimitMiddleware:
         except ValueError:
             length = 0  # h11 refuses a malformed length before we see it
         refusals: WebRefusals = scope["app"].state.refusals
-        what = f"request bodies over {which} ({limit} bytes, 413)"
         if length > limit:
-            refusals.refused(refusals.body_too_large, what, _client(scope))
+            refusals.refused(refusals.body_too_large)  # (the audit logs each 413)
             await _send_json(send, 413, {"detail": f"request body of {length} bytes exceeds "
                                                    f"{which}: {limit} bytes",
                                          "limit_bytes": limit}, close=True)
@@ -483,7 +479,7 @@ class BodyLimitMiddleware:
         except BodyTooLarge:
             pass
         if seen["over"] and not seen["started"]:
-            refusals.refused(refusals.body_too_large, what, _client(scope))
+            refusals.refused(refusals.body_too_large)
             await _send_json(send, 413, {"detail": f"request body exceeds {which}: {limit} "
                                                    f"bytes (stopped reading after "
                                                    f"{seen['bytes']})", "limit_bytes": limit},
