@@ -411,3 +411,72 @@ def test_perf_web_serves_more_clients_than_the_dashboards_default_cap(capsys):
         with pytest.raises(SystemExit) as exited:
             main_perf_web(bad)
         assert exited.value.code == 2 and why in capsys.readouterr().err
+
+
+# -- the audit: never on the event loop --------------------------------------------------------
+def test_a_refused_request_does_not_hold_the_event_loop_while_the_engine_is_stopped(tmp_path):
+    """A refused request's audit entry is a call to the engine, which, with the engine stopped
+    (SIGSTOP: as busy or wedged), waits for the client's 30 s timeout. It waits on the audit's
+    own thread (``AuditLane``): the page and the next refusals are answered at once. Before,
+    the call ran on the event loop, and every request after it (an e-stop's too) waited the
+    30 s. Once the engine runs again the refusals are in its event log, in order."""
+    from seabench.bench.engine.protocol import read_runtime_file
+
+    runs, tmpdir = tmp_path / "runs", Path(tempfile.mkdtemp(prefix="sbt-"))
+    s = _start(runs, tmpdir)
+    try:
+        engine_pid = read_runtime_file(runs).pid
+        os.kill(engine_pid, signal.SIGSTOP)
+        try:
+            with httpx.Client(base_url=s.url, timeout=60) as c:
+                for _ in range(3):
+                    t0 = time.monotonic()
+                    assert c.post("/api/enable").status_code == 401   # no token: audited
+                    assert c.get("/").status_code == 200              # the page: no engine
+                    took_s = time.monotonic() - t0
+                    assert took_s < 5.0, f"the loop was held {took_s:.1f} s"
+        finally:
+            os.kill(engine_pid, signal.SIGCONT)
+        events = httpx.get(s.url + "api/events", params={"limit": 2000}, timeout=60).json()
+        refused = [e for e in events if "POST /api/enable refused (401)" in e["text"]]
+        assert len(refused) == 3, [e["text"] for e in events[-10:]]
+        assert s.web()["audit_dropped"] == 0
+    finally:
+        stop_serve(s.proc)
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def test_the_audit_backlog_is_bounded_and_what_it_drops_is_counted():
+    """Past its backlog the lane drops an entry and counts it, never waits; what it queued
+    reaches the log in order, and ``settle`` says when it has."""
+    from seabench.bench.engine.service_views import EventLog
+    from seabench.web.security import AuditLane, WebRefusals
+
+    class Held(EventLog):  # an event log whose first add waits, as an engine busy would
+        def __init__(self):
+            super().__init__()
+            self.go = threading.Event()
+
+        def add(self, *a, **kw):
+            self.go.wait(30)
+            return super().add(*a, **kw)
+
+    log, refusals = Held(), WebRefusals()
+    lane = AuditLane(refusals, backlog=4)
+    try:
+        t0 = time.monotonic()
+        for i in range(10):
+            lane.add(log, "refused", f"entry {i}", who="x", severity="warning")
+        assert time.monotonic() - t0 < 1.0
+        # four queued, and one more once the thread has taken the first (it waits in add):
+        # five or six dropped, whichever the thread's timing
+        dropped = refusals.counts()["audit_dropped"]
+        assert dropped in (5, 6)
+        assert not lane.settle(timeout_s=0.2)
+        log.go.set()
+        assert lane.settle(timeout_s=10)
+        kept = [int(e["text"].split()[1]) for e in log.list(0, 100)]
+        assert kept[:4] == [0, 1, 2, 3] and kept == sorted(kept) and len(kept) + dropped == 10
+    finally:
+        log.go.set()
+        lane.close()

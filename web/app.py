@@ -46,9 +46,9 @@ from seabench.drivers.errors import ConfigError
 from . import runs
 from .models import (CommandResult, ControlInfo, Event, Invalid, PreflightRequest, PreflightResult,
                      Problem, StartRequest, Status, TelemetryFrame, finite_or_text)
-from .security import (ANONYMOUS, AuditMiddleware, BodyLimitMiddleware, ControlLease, Credentials,
-                       LeaseHeld, Operator, body_limit_bytes, identity, origin_allowed,
-                       WebRefusals, require_control, require_operator, served_origin)
+from .security import (ANONYMOUS, AuditLane, AuditMiddleware, BodyLimitMiddleware, ControlLease,
+                       Credentials, LeaseHeld, Operator, WebRefusals, body_limit_bytes, identity,
+                       origin_allowed, require_control, require_operator, served_origin)
 from .telemetry import MAX_TELEMETRY_CLIENTS, TelemetryHub
 
 log = logging.getLogger(__name__)
@@ -123,6 +123,14 @@ class EstopLane:
         self._thread.join(timeout_s)
 
 
+def _audit_settled(request: Request) -> None:
+    """Before a read of the event log (a worker thread of the pool, never the event loop):
+    the audit's entries queued so far in, for up to ``SETTLE_S``."""
+    lane = getattr(request.app.state, "audit_lane", None)
+    if lane is not None:
+        lane.settle()
+
+
 def create_app(service_factory: Callable[[], BenchService], *, credentials: Credentials,
                allowed_hosts: list[str] | None = None, lease_timeout_s: float = 60.0,
                clock: Callable[[], float] = time.time,
@@ -145,6 +153,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
         await run_in_threadpool(service.open)
         app.state.service = service
         app.state.estop_lane = EstopLane()
+        app.state.audit_lane = AuditLane(app.state.refusals)
         hub = TelemetryHub(service.telemetry, poll_s=min(0.02, 0.5 / service.telemetry_rate_hz),
                            max_clients=app.state.max_telemetry_clients)
         app.state.hub = hub
@@ -155,6 +164,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
             task.cancel()
             await asyncio.gather(task, return_exceptions=True)
             app.state.estop_lane.close()
+            await run_in_threadpool(app.state.audit_lane.close)
             await run_in_threadpool(service.close)
 
     app = FastAPI(title="seabench dashboard", version="1",
@@ -317,6 +327,7 @@ def _routes(app: FastAPI) -> None:
         ``role`` and ``you`` say who this request's token belongs to; ``web``: this web
         process's telemetry clients, their limit and the refusals by its own limits."""
         s = svc(request)
+        _audit_settled(request)
         return {**s.status(), "role": op.role if op else "viewer", "you": op.name if op else None,
                 "control": _control_info(request), "unacknowledged": s.events.unacknowledged(),
                 "web": {**request.app.state.hub.counts(), **request.app.state.refusals.counts()}}
@@ -382,7 +393,9 @@ def _routes(app: FastAPI) -> None:
                    None, description="only these; `alarm`: every alarm kept (alarms have their "
                                      "own retention: routine entries never push them out)")):
         """Alarms, faults, state transitions, commands, refusals and control-lease changes
-        (with who and when), oldest first; ``limit`` of the newest (1..2000)."""
+        (with who and when), oldest first; ``limit`` of the newest (1..2000). The audit's
+        entries of the requests answered before this one are in (``AuditLane.settle``)."""
+        _audit_settled(request)
         return svc(request).events.list(since_id, max(1, min(limit, 2000)), severity=severity)
 
     @app.post("/api/events/{event_id}/ack", response_model=Event,

@@ -221,6 +221,9 @@ class WebCounters(BaseModel):
                                                        "too many at once), since the start")
     bodies_refused: int = Field(ge=0, description="request bodies refused as over their limit "
                                                   "(413), since the start")
+    audit_dropped: int = Field(ge=0, description="audit entries dropped because the backlog "
+                                                 "waiting for the event log was full, since "
+                                                 "the start")
 
 
 class Status(BaseModel):

@@ -59,6 +59,7 @@ import hashlib
 import json
 import logging
 import os
+import queue
 import secrets
 import stat
 import threading
@@ -396,7 +397,8 @@ class BodyTooLarge(Exception):
 
 class WebRefusals:
     """What this web process refused by its own limits since the start (``/api/status``
-    ``web``): CSV exports refused as busy (503) and request bodies over their limit (413).
+    ``web``): CSV exports refused as busy (503), request bodies over their limit (413), and
+    audit entries dropped because the audit's backlog was full (``AuditLane``).
     A CSV refusal is logged at most every ``REFUSAL_LOG_PERIOD_S`` with the count since the
     last line (``RefusalCount``); a 413 is only counted here, as the audit already logs each
     one. Thread-safe: CSV exports are answered from worker threads."""
@@ -405,19 +407,22 @@ class WebRefusals:
         self._lock = threading.Lock()
         self.csv_busy = RefusalCount()
         self.body_too_large = RefusalCount()
+        self.audit_dropped = RefusalCount()
 
-    def refused(self, kind: RefusalCount, what: str | None = None, client: str = "?") -> None:
+    def refused(self, kind: RefusalCount, what: str | None = None,
+                client: str | None = None) -> None:
         """Count one refusal of ``kind``; log it (rarely) when ``what`` names it."""
         with self._lock:
             since = kind.add()
             total = kind.count
         if since is not None and what is not None:
-            log.warning("refused %d %s since the last line (the last from %s; %d since the "
-                        "start)", since, what, client, total)
+            log.warning("refused %d %s since the last line (%s%d since the start)", since, what,
+                        f"the last from {client}; " if client else "", total)
 
     def counts(self) -> dict[str, int]:
         return {"csv_exports_refused": self.csv_busy.count,
-                "bodies_refused": self.body_too_large.count}
+                "bodies_refused": self.body_too_large.count,
+                "audit_dropped": self.audit_dropped.count}
 
 
 class BodyLimitMiddleware:
@@ -491,6 +496,68 @@ SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
 QUIET = {"/api/control/renew"}  # accepted renewals are not logged as events or at INFO
 
 
+#: audit entries waiting for the event log at most; past it a flood is counted, not queued
+AUDIT_BACKLOG = 1000
+#: how long a read of the event log waits for the audit entries queued before it (s)
+SETTLE_S = 1.0
+
+
+class AuditLane:
+    """The audit's entries reach the event log from a thread of its own. Behind a dashboard
+    the log is the engine's, so an entry is a call to the engine, which waits up to the
+    client's timeout (30 s) when the engine is busy or stopped; made on the event loop, that
+    wait held every other request, the e-stop's too, and each refused request of a flood
+    cost the loop a round trip. Bounded: past ``backlog`` waiting entries one more is
+    dropped and counted (``WebRefusals.audit_dropped``, logged here at most every 5 s). A
+    daemon thread, so a call that hangs cannot keep the process from exiting."""
+
+    def __init__(self, refusals: WebRefusals, backlog: int = AUDIT_BACKLOG) -> None:
+        self._refusals = refusals
+        self._entries: queue.Queue = queue.Queue(maxsize=backlog)
+        self._done = threading.Condition()
+        self._queued = self._logged = 0   # entries queued, and those handed on (or failed)
+        self._thread = threading.Thread(target=self._main, name="audit-lane", daemon=True)
+        self._thread.start()
+
+    def add(self, events, kind: str, text: str, **fields) -> None:
+        """Queue ``events.add(kind, text, **fields)``; never waits."""
+        try:
+            with self._done:
+                self._entries.put_nowait((events, kind, text, fields))
+                self._queued += 1
+        except queue.Full:
+            self._refusals.refused(self._refusals.audit_dropped, "audit entries (the backlog "
+                                   f"of {self._entries.maxsize} waiting for the event log was "
+                                   f"full; the last: {kind} {text})")
+
+    def _main(self) -> None:
+        while (entry := self._entries.get()) is not None:
+            events, kind, text, fields = entry
+            try:
+                events.add(kind, text, **fields)
+            except Exception as err:  # noqa: BLE001 - the engine gone: the entry stays here
+                log.warning("%s %s (not in the event log: %s)", kind, text, err)
+            with self._done:
+                self._logged += 1
+                self._done.notify_all()
+
+    def settle(self, timeout_s: float = SETTLE_S) -> bool:
+        """Wait (up to ``timeout_s``) until every entry queued before this call is in the
+        event log, so that a reader of the log sees the refusals of the requests answered
+        before its own; False when they were not all in by then."""
+        with self._done:
+            queued = self._queued
+            return self._done.wait_for(lambda: self._logged >= queued, timeout_s)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """The entries queued so far go to the event log first, for up to ``timeout_s``."""
+        try:
+            self._entries.put(None, timeout=timeout_s)
+        except queue.Full:
+            return
+        self._thread.join(timeout_s)
+
+
 class AuditMiddleware:
     """Checks the Origin of every state-changing request, and logs each one (accepted or
     refused) with who, from where and why; see the module docstring. Pure ASGI: it sees the
@@ -534,17 +601,21 @@ class AuditMiddleware:
         where = f"{host}:{port}"
         path = scope["path"]
         command = f"{scope['method']} {path}"
-        events = getattr(getattr(scope["app"].state, "service", None), "events", None)
+        app_state = scope["app"].state
+        events = getattr(getattr(app_state, "service", None), "events", None)
+        lane: AuditLane | None = getattr(app_state, "audit_lane", None)
+        add = (events.add if lane is None else
+               lambda *a, **kw: lane.add(events, *a, **kw)) if events is not None else None
         if status >= 400:
             text = f"{command} refused ({status}) for {who} from {where}: {why}"
-            if events is not None:
-                events.add("refused", text, who=who, severity="warning")
+            if add is not None:
+                add("refused", text, who=who, severity="warning")
             else:
                 log.warning(text)
-        elif path == "/api/estop" and events is not None:
+        elif path == "/api/estop" and add is not None:
             # the host, not its port: a burst from one client (a connection per request,
             # each on its own port) is one alarm counting them (``EventLog``), not hundreds
-            events.add("estop", f"emergency stop by {who} from {host}", who=who, severity="alarm")
+            add("estop", f"emergency stop by {who} from {host}", who=who, severity="alarm")
         else:
             log.log(logging.DEBUG if path in QUIET else logging.INFO,
                     "%s accepted (%d) for %s from %s", command, status, who, where)
