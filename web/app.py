@@ -251,12 +251,17 @@ def _issues(errors: list[dict]) -> list[dict]:
 
 
 def _errors(app: FastAPI) -> None:
-    def state(request: Request) -> str | None:
+    def bench_state(request: Request) -> str | None:
         service = getattr(request.app.state, "service", None)
         try:
             return service.state() if service is not None else None
         except Exception:  # noqa: BLE001 - the bench (or engine) is gone: no state to show
             return None
+
+    async def state(request: Request) -> str | None:
+        """The bench's state for an error reply, read in the thread pool: behind a dashboard
+        it is a call to the engine, which must not hold the event loop (the e-stop's)."""
+        return await run_in_threadpool(bench_state, request)
 
     def reply(request: Request, body: dict, status: int, **kw: Any) -> JSONResponse:
         """Every error reply goes out here, without the server's paths."""
@@ -283,16 +288,17 @@ def _errors(app: FastAPI) -> None:
 
     @app.exception_handler(CommandRefused)
     async def refused(request: Request, err: CommandRefused):
-        return reply(request, {"detail": str(err), "state": state(request)}, 409)
+        return reply(request, {"detail": str(err), "state": await state(request)}, 409)
 
     @app.exception_handler(PreflightError)
     async def preflight(request: Request, err: PreflightError):
         return reply(request, {"detail": f"pre-flight {err}; nothing was moved",
-                               "state": state(request), "preflight": err.report.as_dict()}, 422)
+                               "state": await state(request), "preflight": err.report.as_dict()},
+                     422)
 
     @app.exception_handler(ConfigError)
     async def config(request: Request, err: ConfigError):
-        return reply(request, {"detail": str(err), "state": state(request)}, 422)
+        return reply(request, {"detail": str(err), "state": await state(request)}, 422)
 
 
 def _engine_sized(motion: Any, cmd: str, who: str = "") -> None:
