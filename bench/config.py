@@ -366,6 +366,23 @@ class OperatorConfig(_Model):
                               description="hex sha256 of the token (`bench serve --hash-token`)")
 
 
+def parse_origin(text: str) -> tuple[str, str, int]:
+    """A web origin as a browser sends it, ``http(s)://HOST[:PORT]``, as (scheme, host,
+    port), the port defaulting to the scheme's; ValueError naming what is wrong."""
+    from urllib.parse import urlsplit
+    want = "wants http://HOST[:PORT] or https://HOST[:PORT], no path"
+    try:
+        parts = urlsplit(text.strip())
+        port = parts.port
+    except ValueError as err:
+        raise ValueError(f"{text!r}: {err}; {want}") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"{text!r}: {want}")
+    if parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+        raise ValueError(f"{text!r}: an origin has no path, query or user; {want}")
+    return parts.scheme, parts.hostname, port or (443 if parts.scheme == "https" else 80)
+
+
 class SecurityConfig(_Model):
     """Who may use the dashboard. Tokens are never stored, only their sha256."""
 
@@ -373,6 +390,17 @@ class SecurityConfig(_Model):
     token_file: str | None = Field(None, description="a file (mode 0600) of `NAME ROLE SHA256` lines")
     lease_timeout_s: float = Field(60.0, gt=0, le=3600, allow_inf_nan=False,
                                    description="the control lease lapses after this long without operator activity")
+    public_origins: list[str] = Field(default_factory=list, description=(
+        "the dashboard's addresses as browsers see them behind a reverse proxy, e.g. "
+        "\"https://bench.lab\" (`bench serve --public-origin`): a page from exactly one of them "
+        "may send commands, and its host is accepted in the Host header"))
+
+    @field_validator("public_origins")
+    @classmethod
+    def _origins(cls, v: list[str]) -> list[str]:
+        for text in v:
+            parse_origin(text)
+        return v
 
 
 class BenchConfig(_Model):

@@ -675,7 +675,60 @@ def test_served_origin_must_match_the_served_port(served):
         assert "state" in conn.recv(timeout=30)
 
 
-def test_served_a_lost_engine_is_a_503_naming_it_without_paths(tmp_path):
+def test_served_behind_a_reverse_proxy_its_public_origin_is_allowed_exactly(tmp_path, served):
+    """``bench serve --public-origin https://bench.lab``: a TLS proxy at bench.lab forwards the
+    browser's Host and Origin (``proxy_set_header Host $host``) to this plain-HTTP port. That
+    origin may command and read telemetry; another host, scheme or port may not; without the
+    option (``served``) the same request is refused, as before."""
+    proc, url = start_serve(tmp_path, token_file(tmp_path, SERVED_TOKEN),
+                            "--public-origin", "https://bench.lab")
+    try:
+        proxied = {"Host": "bench.lab"}
+        for origin, want in (("https://bench.lab", 200), ("https://bench.lab:443", 200),
+                             ("https://evil.lab", 403), ("http://bench.lab", 403),
+                             ("https://bench.lab:8443", 403)):
+            r = httpx.post(url + "api/estop", headers={**proxied, "Origin": origin}, timeout=30)
+            assert r.status_code == want, (origin, r.text)
+        assert httpx.get(url + "api/status", headers=proxied, timeout=30).status_code == 200
+        def proxied_ws(origin: str):  # Host: bench.lab, on this server's socket
+            sock = socket.create_connection((urlsplit(url).hostname, urlsplit(url).port), 30)
+            return websockets.sync.client.connect("ws://bench.lab/ws/telemetry", sock=sock,
+                                                  origin=origin, open_timeout=30)
+        with proxied_ws("https://bench.lab") as conn:
+            assert "state" in conn.recv(timeout=30)
+        with pytest.raises(websockets.exceptions.InvalidStatus, match="HTTP 403"):
+            with proxied_ws("https://evil.lab"):
+                pass
+    finally:
+        stop_serve(proc)
+    r = httpx.post(served + "api/estop", headers={"Origin": "https://bench.lab"}, timeout=30)
+    assert r.status_code == 403, r.text
+    r = httpx.get(served + "api/status", headers={"Host": "bench.lab"}, timeout=30)
+    assert r.status_code == 400, r.text   # an unknown Host
+
+
+def test_a_public_origin_is_checked_where_it_is_given(tmp_path):
+    from seabench.bench.config import parse_origin
+
+    assert parse_origin("https://Bench.Lab") == ("https", "bench.lab", 443)
+    assert parse_origin("http://10.0.0.5:8080/") == ("http", "10.0.0.5", 8080)
+    for bad in ("ftp://x", "bench.lab", "https://bench.lab/dash", "https://u@bench.lab",
+                "https://bench.lab:x"):
+        with pytest.raises(ValueError, match="wants http://HOST"):
+            parse_origin(bad)
+    r = subprocess.run([sys.executable, "-m", "seabench.bench.cli.main", "serve", "--sim",
+                        "--public-origin", "https://bench.lab/dash"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "argument --public-origin: 'https://bench.lab/dash': an origin " \
+        "has no path" in r.stderr, r.stderr
+    toml = tmp_path / "bench.toml"
+    toml.write_text((Path(__file__).resolve().parents[1] / "config" / "bench.sim.toml").read_text()
+                    + '\n[security]\npublic_origins = ["https://bench.lab", "bench.lab"]\n')
+    with pytest.raises(ConfigError, match=r"public_origins.*'bench.lab': wants http://HOST"):
+        load_config(str(toml))
+
+
+
     proc, url = start_serve(tmp_path, token_file(tmp_path, SERVED_TOKEN))
     try:
         info = read_runtime_file(tmp_path)

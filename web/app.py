@@ -25,7 +25,7 @@ import threading
 import time
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Callable, Iterable, Literal
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket
 from fastapi.encoders import jsonable_encoder
@@ -37,7 +37,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from seabench.bench.config import LimitsConfig
+from seabench.bench.config import LimitsConfig, parse_origin
 from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES, CommandRefused, EngineError, encode
 from seabench.bench.engine.service import BenchService
 from seabench.controllers.preflight import PreflightError
@@ -135,9 +135,13 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
                allowed_hosts: list[str] | None = None, lease_timeout_s: float = 60.0,
                clock: Callable[[], float] = time.time,
                limits: LimitsConfig | None = None,
-               max_telemetry_clients: int = MAX_TELEMETRY_CLIENTS) -> FastAPI:
+               max_telemetry_clients: int = MAX_TELEMETRY_CLIENTS,
+               public_origins: Iterable[str] = ()) -> FastAPI:
     """The dashboard app. ``credentials``: the operators and their token hashes.
     ``allowed_hosts``: Host header values accepted (loopback names are always allowed).
+    ``public_origins``: the dashboard's addresses behind a reverse proxy (``bench serve
+    --public-origin``, ``[security] public_origins``): a page from exactly one of them passes
+    the Origin check, and their hosts are accepted in the Host header.
     ``clock``: wall-clock seconds for the control lease (injected by tests).
     ``limits``: the bench config's ``[limits]``, whose ``max_profile_bytes`` sets the request
     body limit (``web.security.body_limit_bytes``; default: the defaults').
@@ -145,7 +149,8 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
     --max-telemetry-clients``); one more is closed with 1013 (``web.telemetry``)."""
     if max_telemetry_clients < 1:
         raise ValueError(f"max_telemetry_clients {max_telemetry_clients}: want at least 1")
-    hosts = list(dict.fromkeys([*(allowed_hosts or []), *LOOPBACK]))
+    public = [parse_origin(o) for o in public_origins]
+    hosts = list(dict.fromkeys([*(allowed_hosts or []), *LOOPBACK, *(h for _, h, _ in public)]))
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -176,6 +181,7 @@ def create_app(service_factory: Callable[[], BenchService], *, credentials: Cred
     app.state.credentials = credentials
     app.state.lease = ControlLease(lease_timeout_s, clock=clock, on_lapse=_lapse_logger(app))
     app.state.allowed_hosts = hosts
+    app.state.public_origins = public
     app.state.exports = runs.export_slots()
     app.state.refusals = WebRefusals()
     app.state.max_telemetry_clients = max_telemetry_clients
@@ -432,7 +438,7 @@ def _routes(app: FastAPI) -> None:
         At most ``max_telemetry_clients`` at once: one more is accepted and closed at once with
         1013 (try again later), the reason naming the limit (``web.telemetry``)."""
         if not origin_allowed(ws.headers.get("origin"), ws.app.state.allowed_hosts,
-                              served_origin(ws.scope)):
+                              served_origin(ws.scope), ws.app.state.public_origins):
             await ws.close(code=1008, reason="origin not allowed")
             return
         await ws.app.state.hub.serve(ws)  # accepts it, or refuses it as busy

@@ -356,12 +356,14 @@ def served_origin(scope) -> tuple[str, int | None]:
 
 
 def origin_allowed(origin: str | None, allowed_hosts: list[str],
-                   served: tuple[str, int | None]) -> bool:
-    """An Origin header: absent (not a browser), or one of the allowed hosts with the scheme
-    and port this server serves (``served``, from ``served_origin``); an Origin without a
-    port has its scheme's default (80, 443). A page from another port of the same host is
-    another origin: it must not press the e-stop or read telemetry. ``"*"`` in
-    ``allowed_hosts`` allows any origin."""
+                   served: tuple[str, int | None],
+                   public: Iterable[tuple[str, str, int]] = ()) -> bool:
+    """An Origin header: absent (not a browser), one of the allowed hosts with the scheme
+    and port this server serves (``served``, from ``served_origin``), or exactly one of the
+    ``public`` origins (scheme, host, port: the dashboard's address behind a reverse proxy,
+    ``bench serve --public-origin``); an Origin without a port has its scheme's default (80,
+    443). A page from another port of the same host is another origin: it must not press the
+    e-stop or read telemetry. ``"*"`` in ``allowed_hosts`` allows any origin."""
     if not origin:
         return True
     if "*" in allowed_hosts:
@@ -371,7 +373,9 @@ def origin_allowed(origin: str | None, allowed_hosts: list[str],
         port = parts.port or DEFAULT_PORTS.get(parts.scheme)
     except ValueError:  # a port that is not a number
         return False
-    return (parts.hostname or "") in allowed_hosts and (parts.scheme, port) == served
+    host = parts.hostname or ""
+    return (host in allowed_hosts and (parts.scheme, port) == served) or \
+        (parts.scheme, host, port) in public
 
 
 # -- the request body limit -----------------------------------------------------------------
@@ -573,7 +577,9 @@ class AuditMiddleware:
         state = scope.setdefault("state", {})
         reply = {"status": 500, "body": b""}
         origin = _header(scope, b"origin")
-        if not origin_allowed(origin, scope["app"].state.allowed_hosts, served_origin(scope)):
+        app_state = scope["app"].state
+        if not origin_allowed(origin, app_state.allowed_hosts, served_origin(scope),
+                              app_state.public_origins):
             scheme, port = served_origin(scope)
             detail = (f"origin {origin} not allowed (not one of this dashboard's hosts "
                       f"on {scheme} port {port})")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import uvicorn
 
-from seabench.bench.config import BenchConfig, load_config
+from seabench.bench.config import BenchConfig, load_config, parse_origin
 from seabench.bench.engine.client import EngineClient, wait_for_engine
 from seabench.bench.engine.protocol import EngineError, EngineInfo, read_runtime_file
 from seabench.drivers.errors import ConfigError
@@ -61,6 +61,11 @@ def parser() -> argparse.ArgumentParser:
                    help="print the sha256 of a token read from stdin (for the config) and exit")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="another Host header to accept (e.g. the PC's name); repeatable")
+    p.add_argument("--public-origin", action="append", default=[], metavar="URL",
+                   type=_origin, help=(
+                       "the dashboard's address as browsers see it behind a reverse proxy, e.g. "
+                       "https://bench.lab: a page from exactly it may send commands, and its "
+                       "host is accepted; repeatable (and [security] public_origins)"))
     p.add_argument("--runs-dir", help="where runs are recorded (default: from the config)")
     p.add_argument("--campaigns-dir", help="campaigns offered by name (default: from the "
                                            "config); used when this command starts the engine")
@@ -116,7 +121,8 @@ def main_serve(argv: list[str]) -> int:
     try:
         app = create_app(lambda: service, credentials=credentials, allowed_hosts=hosts,
                          lease_timeout_s=args.lease_timeout or cfg.security.lease_timeout_s,
-                         limits=cfg.limits, max_telemetry_clients=args.max_telemetry_clients)
+                         limits=cfg.limits, max_telemetry_clients=args.max_telemetry_clients,
+                         public_origins=[*cfg.security.public_origins, *args.public_origin])
         shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         print(f"seabench dashboard: http://{shown}:{port}/  "
               f"({'simulated' if engine.info.simulated else 'hardware'} bench)")
@@ -136,6 +142,15 @@ def main_serve(argv: list[str]) -> int:
         if not args.keep_engine:
             engine.stop()  # only an engine this command started; servos off
     return 0
+
+
+def _origin(text: str) -> str:
+    """An argparse ``type``: a web origin, ``http(s)://HOST[:PORT]``."""
+    try:
+        parse_origin(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
 
 
 def _at_least_one(text: str) -> int:
