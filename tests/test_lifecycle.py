@@ -214,6 +214,35 @@ def test_reset_names_a_drive_it_could_not_reach():
     assert state is State.PARKED
 
 
+@pytest.mark.parametrize("offset_ms", range(0, 200, 20))
+def test_a_reset_returns_with_no_device_still_being_commissioned(offset_ms):
+    """leg5 silent (Fault, its commissioning forgotten), answering again ``offset_ms`` before
+    the Reset: the loop may start commissioning it again from a task while the Reset clears
+    the alarms. The Reset ends only once that task is done, so a Reset then Enable (``bench
+    play --reset``) is never refused "leg5: re-commissioning" (a CI run's failure, and here
+    one offset of ten before the fix), whatever the timing."""
+    async def go():
+        async with bench_session(CFG, sim=True) as rt:
+            await enable_and_park(rt)
+            leg5 = rt.simbench.twins["leg5"]
+            leg5.silent = True
+            await wait_for(rt, {State.FAULT}, 2.0)
+            await until(lambda: not rt.devices.drivers["leg5"].commissioned, 5.0)
+            await asyncio.sleep(0.6)            # its attempts fail while it is silent
+            leg5.silent = False
+            await asyncio.sleep(offset_ms / 1000)
+            await rt.reset("op")
+            after = rt.not_ready()
+            if rt.safety.state is State.DISABLED and not after:
+                await enable_and_park(rt, who="op", timeout_s=20.0)
+            return after, rt.safety.state
+    after, state = clock.run(go(), virtual=True)
+    assert not any("re-commissioning" in x for x in after), after
+    # commissioned by then (the bench parks), or between two attempts, to be tried again
+    # from the next cycle (Enable refused naming it, as before)
+    assert state is State.PARKED or after == ["leg5: not commissioned"], (state, after)
+
+
 def test_an_exception_reply_is_reported_with_its_code_not_as_silence():
     async def go() -> str:
         async with bench_session(CFG, sim=True) as rt:

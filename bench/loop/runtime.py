@@ -260,6 +260,14 @@ class Runtime(DriveSupervision, Auxiliaries):
         self._tasks = [t for t in self._tasks if not t.done()] + [task]
         return task
 
+    async def _commissioning_done(self) -> bool:
+        """Wait for the devices being commissioned again now (at most
+        ``RESET_WAITS_COMMISSIONING_S``); whether there were any."""
+        running = [t for t in self._commissioning.values() if not t.done()]
+        if running:
+            await asyncio.wait(running, timeout=RESET_WAITS_COMMISSIONING_S)
+        return bool(running)
+
     @property
     def resetting(self) -> bool:
         return self._reset_task is not None and not self._reset_task.done()
@@ -272,10 +280,14 @@ class Runtime(DriveSupervision, Auxiliaries):
     async def _reset(self, who: str) -> list[str]:
         # a device being re-commissioned reads its alarm there: let it finish first, so that
         # its alarm is known and cleared here too
-        running = [t for t in self._commissioning.values() if not t.done()]
-        if running:
-            await asyncio.wait(running, timeout=RESET_WAITS_COMMISSIONING_S)
+        await self._commissioning_done()
         lines = await self.clear_drive_alarms()
+        # and one the loop started commissioning again while the alarms were cleared: the
+        # state changes after it (or the bench would be Disabled with it still being
+        # commissioned, and an Enable right after the Reset refused), and the alarm it read
+        # there is cleared too
+        if await self._commissioning_done():
+            lines += await self.clear_drive_alarms()
         self.misses[:] = 0
         if self.safety.state is State.FAULT:
             self.safety.command("reset", self.now(), who)
