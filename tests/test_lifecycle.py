@@ -188,17 +188,24 @@ def test_a_drive_power_cycled_between_sessions_is_not_driven_into_its_end_stop()
     assert after_mm == pytest.approx(travel_mm, abs=0.01)       # nothing moved
 
 
+async def _silent_leg5(rt):
+    """Park the bench, then silence leg5 until the bench faults and leg5's commissioning is
+    forgotten (what a drive that stops answering does); leg5's twin."""
+    await enable_and_park(rt)
+    leg5 = rt.simbench.twins["leg5"]
+    leg5.silent = True
+    await wait_for(rt, {State.FAULT}, 2.0)
+    await until(lambda: not rt.devices.drivers["leg5"].commissioned, 5.0)
+    return leg5
+
+
 def test_reset_names_a_drive_it_could_not_reach():
     """leg5 silent after a fault: Reset clears what it can and says that leg5's alarm was
     neither read nor cleared (re-commissioning), so the refused Enable after it is no
     surprise; once leg5 answers again, Reset and Enable park the bench."""
     async def go():
         async with bench_session(CFG, sim=True) as rt:
-            await enable_and_park(rt)
-            leg5 = rt.simbench.twins["leg5"]
-            leg5.silent = True
-            await wait_for(rt, {State.FAULT}, 2.0)
-            await until(lambda: not rt.devices.drivers["leg5"].commissioned, 5.0)
+            leg5 = await _silent_leg5(rt)
             report = await rt.reset("op")
             with pytest.raises(CommandRefused) as refused:
                 rt.enable("op")
@@ -223,11 +230,7 @@ def test_a_reset_returns_with_no_device_still_being_commissioned(offset_ms):
     one offset of ten before the fix), whatever the timing."""
     async def go():
         async with bench_session(CFG, sim=True) as rt:
-            await enable_and_park(rt)
-            leg5 = rt.simbench.twins["leg5"]
-            leg5.silent = True
-            await wait_for(rt, {State.FAULT}, 2.0)
-            await until(lambda: not rt.devices.drivers["leg5"].commissioned, 5.0)
+            leg5 = await _silent_leg5(rt)
             await asyncio.sleep(0.6)            # its attempts fail while it is silent
             leg5.silent = False
             await asyncio.sleep(offset_ms / 1000)
