@@ -24,6 +24,9 @@ log = logging.getLogger("seabench.bench.loop.runtime")
 
 #: a device whose re-commissioning failed (silent, unplugged) is tried again after this
 COMMISSION_RETRY_S = 0.5
+#: a Reset reads and clears each drive's alarm up to this many times, a cycle apart, when its
+#: bus loses the replies (each attempt with the link's own retries)
+RESET_TRIES = 3
 #: a re-commissioned leg reading further than this from its last trusted position lost its
 #: PUU origin (an incremental encoder re-zeroes at power-up)
 ORIGIN_TOLERANCE_MM = 2.0
@@ -57,12 +60,22 @@ class DriveSupervision:
                 lines.append(self._notice(f"{name}: alarm not read nor cleared: {why}; Enable "
                                           f"waits for it", "warning"))
                 return
-            try:
-                code, _ = await drv.read_alarm()
-                after = (await drv.reset_alarm())[0] if code else 0
-            except (DeviceError, ValueError) as err:
-                lines.append(self._notice(f"{name}: drive alarm not cleared: {err}", "alarm"))
-                return
+            for attempt in range(RESET_TRIES):
+                try:
+                    code, _ = await drv.read_alarm()
+                    after = (await drv.reset_alarm())[0] if code else 0
+                    break
+                except ValueError as err:
+                    lines.append(self._notice(f"{name}: drive alarm not cleared: {err}", "alarm"))
+                    return
+                except DeviceError as err:
+                    # a reply lost on a busy bus (the link has retried already): what an
+                    # operator would do, press Reset again, a cycle later
+                    if attempt + 1 == RESET_TRIES:
+                        lines.append(self._notice(f"{name}: drive alarm not cleared "
+                                                  f"({RESET_TRIES} attempts): {err}", "alarm"))
+                        return
+                    await asyncio.sleep(self.period_s)
             self.known_alarm[name] = after
             if after:
                 lines.append(self._notice(f"{_alarm_text(name, after)} persists after reset",
