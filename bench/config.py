@@ -11,6 +11,7 @@ import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
+from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -369,7 +370,6 @@ class OperatorConfig(_Model):
 def parse_origin(text: str) -> tuple[str, str, int]:
     """A web origin as a browser sends it, ``http(s)://HOST[:PORT]``, as (scheme, host,
     port), the port defaulting to the scheme's; ValueError naming what is wrong."""
-    from urllib.parse import urlsplit
     want = "wants http://HOST[:PORT] or https://HOST[:PORT], no path"
     try:
         parts = urlsplit(text.strip())

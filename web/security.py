@@ -68,13 +68,12 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable
-from urllib.parse import urlsplit
 
 from fastapi import Depends, Header, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
 
-from seabench.bench.config import LimitsConfig, OperatorConfig, SecurityConfig
+from seabench.bench.config import LimitsConfig, OperatorConfig, SecurityConfig, parse_origin
 from seabench.bench.engine.protocol import MAX_MESSAGE_BYTES
 from seabench.bench.engine.service_views import RefusalCount
 from seabench.drivers.errors import ConfigError
@@ -369,13 +368,10 @@ def origin_allowed(origin: str | None, allowed_hosts: list[str],
     if "*" in allowed_hosts:
         return True
     try:
-        parts = urlsplit(origin)
-        port = parts.port or DEFAULT_PORTS.get(parts.scheme)
-    except ValueError:  # a port that is not a number
+        scheme, host, port = parse_origin(origin)
+    except ValueError:  # not an http(s) origin, or a port that is not a number
         return False
-    host = parts.hostname or ""
-    return (host in allowed_hosts and (parts.scheme, port) == served) or \
-        (parts.scheme, host, port) in public
+    return (host in allowed_hosts and (scheme, port) == served) or (scheme, host, port) in public
 
 
 # -- the request body limit -----------------------------------------------------------------
